@@ -1,0 +1,181 @@
+"""Object point clouds held once on the device, and per-step clouds rebuilt every step.
+
+Both kinds put every cloud in one ``wp.HashGrid`` built with group ids (cloud ``s`` is group ``s``), so a
+query visits only its own cloud's points even where clouds overlap in space.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from dexrep_warp.arrays import as_warp
+from dexrep_warp.kernels import dexrep as K
+
+
+def _grid_dims(num_points: int) -> int:
+    # About one bucket per point, at most 128^3: enough that distinct cells rarely share a bucket.
+    side = 16
+    while side < 128 and side**3 < num_points:
+        side *= 2
+    return side
+
+
+class ObjectClouds:
+    """Rigid clouds, one per object type, in the object's own frame; the grid is built once.
+
+    points, normals: one (P_k, 3) array per object type (P_k >= 1 may differ between types). Normals are
+    normalised here; a zero normal is rejected.
+    """
+
+    def __init__(
+        self,
+        points: Sequence[np.ndarray],
+        normals: Sequence[np.ndarray],
+        cell_size: float,
+        device=None,
+        names: Sequence[str] | None = None,
+    ):
+        if len(points) == 0:
+            raise ValueError("ObjectClouds: points is empty; pass one (P, 3) array per object type")
+        if len(normals) != len(points):
+            raise ValueError(f"ObjectClouds: {len(points)} point arrays but {len(normals)} normal arrays")
+        if names is not None and len(names) != len(points):
+            raise ValueError(f"ObjectClouds: {len(points)} clouds but {len(names)} names")
+        if not (np.isfinite(cell_size) and cell_size > 0):
+            raise ValueError(f"ObjectClouds: cell_size must be positive, got {cell_size!r}")
+        pts, nrm = [], []
+        for k, (p, n) in enumerate(zip(points, normals)):
+            p = np.asarray(p, dtype=np.float64)
+            n = np.asarray(n, dtype=np.float64)
+            label = names[k] if names is not None else f"#{k}"
+            if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] == 0:
+                raise ValueError(f"ObjectClouds: cloud {label} has shape {p.shape}; need (P, 3) with P >= 1")
+            if n.shape != p.shape:
+                raise ValueError(f"ObjectClouds: cloud {label} normals have shape {n.shape}, points {p.shape}")
+            if not (np.isfinite(p).all() and np.isfinite(n).all()):
+                raise ValueError(f"ObjectClouds: cloud {label} has non-finite points or normals")
+            length = np.linalg.norm(n, axis=1)
+            if (length < 1e-8).any():
+                raise ValueError(f"ObjectClouds: cloud {label} has zero-length normals")
+            pts.append(p)
+            nrm.append(n / length[:, None])
+
+        self.device = wp.get_device(device)
+        self.names = list(names) if names is not None else [f"object_{k}" for k in range(len(pts))]
+        self.cell_size = float(cell_size)
+        counts = np.array([len(p) for p in pts], dtype=np.int32)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+        centers = np.stack([0.5 * (p.min(0) + p.max(0)) for p in pts])
+        radii = np.array([np.linalg.norm(p - c, axis=1).max() for p, c in zip(pts, centers)])
+        flat = np.concatenate(pts)
+        groups = np.repeat(np.arange(len(pts), dtype=np.int32), counts)
+
+        self.num_clouds = len(pts)
+        self.max_count = int(counts.max())
+        self.counts_host = counts
+        self.starts_host = starts
+        self.points = wp.array(flat.astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.normals = wp.array(np.concatenate(nrm).astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.slot_start = wp.array(starts, dtype=wp.int32, device=self.device)
+        self.slot_count = wp.array(counts, dtype=wp.int32, device=self.device)
+        self.slot_center = wp.array(centers.astype(np.float32), dtype=wp.vec3, device=self.device)
+        # float32 rounding of the points must not make the bounding-sphere early-out reject a point
+        self.slot_radius = wp.array((radii * (1 + 1e-6) + 1e-6).astype(np.float32), dtype=wp.float32, device=self.device)
+        self._groups = wp.array(groups, dtype=wp.int32, device=self.device)
+        dim = _grid_dims(len(flat))
+        self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
+        self.grid.build(self.points, self.cell_size, groups=self._groups)
+
+    @property
+    def num_points(self) -> int:
+        return self.points.shape[0]
+
+    @classmethod
+    def from_meshes(cls, meshes, cell_size: float, num_points: int = 2048, seed: int = 0, device=None, names=None):
+        """Sample ``num_points`` surface points per trimesh mesh (see :func:`sample_surface`)."""
+        clouds = [sample_surface(m, num_points, seed=seed + k) for k, m in enumerate(meshes)]
+        return cls([c[0] for c in clouds], [c[1] for c in clouds], cell_size, device=device, names=names)
+
+
+def sample_surface(mesh, num_points: int = 2048, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform area-weighted samples on a trimesh mesh, with normals interpolated from vertex normals.
+
+    This is how the authors built their clouds (REFERENCE.md section 1); a fixed seed makes it repeatable.
+    """
+    if len(mesh.faces) == 0:
+        raise ValueError("sample_surface: the mesh has no faces")
+    rng = np.random.default_rng(seed)
+    tri = mesh.triangles
+    area = mesh.area_faces
+    face = rng.choice(len(area), size=num_points, p=area / area.sum())
+    u, v = rng.random(num_points), rng.random(num_points)
+    flip = u + v > 1.0
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    w = 1.0 - u - v
+    bary = np.stack([w, u, v], axis=1)
+    points = np.einsum("nk,nkd->nd", bary, tri[face])
+    vn = mesh.vertex_normals[mesh.faces[face]]
+    normals = np.einsum("nk,nkd->nd", bary, vn)
+    length = np.linalg.norm(normals, axis=1)
+    # where vertex normals cancel (sharp edges can do it) fall back to the face normal
+    bad = length < 1e-6
+    normals[bad] = mesh.face_normals[face[bad]]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return points, normals
+
+
+class WorldClouds:
+    """Per-env clouds in the world frame that change every step (e.g. from cameras); rebuilt by update().
+
+    Env ``e`` sees cloud ``e``. Each env holds at most ``max_points`` points; ``counts`` says how many of
+    them are valid.
+    """
+
+    def __init__(self, num_envs: int, max_points: int, cell_size: float, device=None):
+        if num_envs < 1 or max_points < 1:
+            raise ValueError(f"WorldClouds: need num_envs >= 1 and max_points >= 1, got {num_envs}, {max_points}")
+        if not (np.isfinite(cell_size) and cell_size > 0):
+            raise ValueError(f"WorldClouds: cell_size must be positive, got {cell_size!r}")
+        self.device = wp.get_device(device)
+        self.num_clouds = num_envs
+        self.max_count = max_points
+        self.cell_size = float(cell_size)
+        total = num_envs * max_points
+        self.points = wp.zeros(total, dtype=wp.vec3, device=self.device)
+        self.normals = wp.zeros(total, dtype=wp.vec3, device=self.device)
+        self._groups = wp.full(total, -1, dtype=wp.int32, device=self.device)
+        self.slot_start = wp.array(np.arange(num_envs, dtype=np.int32) * max_points, dtype=wp.int32, device=self.device)
+        self.slot_count = wp.zeros(num_envs, dtype=wp.int32, device=self.device)
+        # no bounds are kept for clouds that move every step: the early-out never triggers
+        self.slot_center = wp.zeros(num_envs, dtype=wp.vec3, device=self.device)
+        self.slot_radius = wp.full(num_envs, 1.0e30, dtype=wp.float32, device=self.device)
+        dim = _grid_dims(total)
+        self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
+        self.grid.reserve(total, with_groups=True)
+        self.env_slot = wp.array(np.arange(num_envs, dtype=np.int32), dtype=wp.int32, device=self.device)
+        self.identity = wp.array(
+            np.tile(np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32), (num_envs, 1)), dtype=wp.transform, device=self.device
+        )
+
+    def update(self, points, normals, counts=None):
+        """Copy this step's clouds in and rebuild the grid: points, normals (E, max_points) vec3 (or
+        (E, max_points, 3) float32 torch tensors); counts (E,) int32, default all valid. Graph-capturable."""
+        shape = (self.num_clouds, self.max_count)
+        points = as_warp(points, wp.vec3, shape, "WorldClouds.update points", self.device)
+        normals = as_warp(normals, wp.vec3, shape, "WorldClouds.update normals", self.device)
+        if counts is None:
+            self.slot_count.fill_(self.max_count)
+        else:
+            wp.copy(self.slot_count, as_warp(counts, wp.int32, (self.num_clouds,), "WorldClouds.update counts", self.device))
+        wp.launch(
+            K.stage_world_clouds_kernel,
+            dim=shape,
+            inputs=[points, normals, self.slot_count],
+            outputs=[self.points, self.normals, self._groups],
+            device=self.device,
+        )
+        self.grid.build(self.points, self.cell_size, groups=self._groups)
+

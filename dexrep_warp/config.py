@@ -1,0 +1,134 @@
+"""What DexRep is computed from: the per-hand keypoint spec and the feature parameters."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+SURFACE_LAYOUTS = ("normals_first", "interleaved")
+OCCUPANCY_MODES = ("any_point", "near_center")
+
+
+@dataclass(frozen=True)
+class DexRepConfig:
+    """Feature parameters (REFERENCE.md section 1).
+
+    sigma_max: Surface range in metres: distances are clipped here. A keypoint with no cloud point within
+        sigma_max gets distance sigma_max, a zero normal and no Local-Geo row (zeros).
+    voxel_size: Occupancy voxel edge l_v in metres.
+    resolution: Voxels per axis of the occupancy grid (centred on the anchor).
+    normalize_distance: Divide distances by sigma_max so they lie in [0, 1] (the authors' min(d, 0.1) * 10).
+    surface_layout: "normals_first" (authors: the n normals, then the n distances) or "interleaved"
+        (per keypoint [d, nx, ny, nz], the order of the paper's equation).
+    occupancy_mode: "any_point" (paper: a voxel is 1 when any cloud point lies in it) or "near_center"
+        (authors' code: 1 when a cloud point lies within voxel_size / 2 of the voxel centre).
+    cell_size: Hash-grid cell width; None picks voxel_size, which the benchmark found fastest.
+    first_search_radius: First radius of the nearest-point search (it doubles up to sigma_max); None picks
+        the cell size.
+    """
+
+    sigma_max: float = 0.1
+    voxel_size: float = 0.01
+    resolution: int = 10
+    normalize_distance: bool = True
+    surface_layout: str = "normals_first"
+    occupancy_mode: str = "any_point"
+    cell_size: float | None = None
+    first_search_radius: float | None = None
+
+    def __post_init__(self):
+        for name in ("sigma_max", "voxel_size"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"DexRepConfig.{name} must be a positive finite number of metres, got {value!r}")
+        if not (isinstance(self.resolution, int) and self.resolution > 0):
+            raise ValueError(f"DexRepConfig.resolution must be a positive int, got {self.resolution!r}")
+        if self.surface_layout not in SURFACE_LAYOUTS:
+            raise ValueError(f"DexRepConfig.surface_layout={self.surface_layout!r}; use one of {SURFACE_LAYOUTS}")
+        if self.occupancy_mode not in OCCUPANCY_MODES:
+            raise ValueError(f"DexRepConfig.occupancy_mode={self.occupancy_mode!r}; use one of {OCCUPANCY_MODES}")
+        for name in ("cell_size", "first_search_radius"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"DexRepConfig.{name} must be positive or None, got {value!r}")
+
+    @property
+    def hash_cell_size(self) -> float:
+        return self.cell_size if self.cell_size is not None else self.voxel_size
+
+    @property
+    def search_radius(self) -> float:
+        return self.first_search_radius if self.first_search_radius is not None else self.hash_cell_size
+
+    @property
+    def num_voxels(self) -> int:
+        return self.resolution**3
+
+    @classmethod
+    def paper(cls, task: str, **overrides) -> DexRepConfig:
+        """The paper's (sigma_max, l_v) for a task: 0.1/0.01 in-hand reorientation, 0.2/0.02 grasp and handover."""
+        table = {"reorient": (0.1, 0.01), "grasp": (0.2, 0.02), "handover": (0.2, 0.02)}
+        if task not in table:
+            raise ValueError(f"unknown task {task!r} for DexRepConfig.paper; use one of {sorted(table)}")
+        sigma_max, voxel_size = table[task]
+        return cls(sigma_max=sigma_max, voxel_size=voxel_size, **overrides)
+
+    @classmethod
+    def authors(cls, **overrides) -> DexRepConfig:
+        """The authors' Isaac Gym code: 0.1 / 0.01 for every task and the voxel-centre occupancy test."""
+        return cls(sigma_max=0.1, voxel_size=0.01, occupancy_mode="near_center", **overrides)
+
+
+@dataclass(frozen=True)
+class Keypoint:
+    """A hand point: a link's origin plus an offset in that link's frame (metres)."""
+
+    link: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class HandSpec:
+    """Where a hand's DexRep comes from: its keypoints, the occupancy anchor and the feature parameters.
+
+    Link names are matched against a model's body names exactly or by their last component after '/' or
+    ':' (so "ffdistal" finds "robot0:ffdistal" and "/World/hand/ffdistal").
+    """
+
+    name: str
+    keypoints: tuple[Keypoint, ...]
+    anchor: Keypoint
+    config: DexRepConfig = DexRepConfig()
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(self.keypoints)
+
+    def with_config(self, **changes) -> HandSpec:
+        return dataclasses.replace(self, config=dataclasses.replace(self.config, **changes))
+
+
+def _shadow_hand() -> HandSpec:
+    # REFERENCE.md section 1: 5 fingertips (distal origin + 2 cm along the link's +z), then 15 link origins.
+    fingers = ("ff", "mf", "rf", "lf", "th")
+    tips = tuple(Keypoint(f"{f}distal", (0.0, 0.0, 0.02)) for f in fingers)
+    origins = tuple(Keypoint(f"{f}distal") for f in fingers) + tuple(Keypoint(f"{f}middle") for f in fingers)
+    bases = tuple(Keypoint(name) for name in ("ffproximal", "mfproximal", "rfproximal", "lfmetacarpal", "thproximal"))
+    return HandSpec(
+        name="shadow",
+        keypoints=tips + origins + bases,
+        anchor=Keypoint("mfproximal", (0.0, 0.045, 0.0)),
+        config=DexRepConfig.paper("reorient"),
+    )
+
+
+SHADOW_HAND = _shadow_hand()
+
+HAND_SPECS: dict[str, HandSpec] = {SHADOW_HAND.name: SHADOW_HAND}
+
+
+def get_hand_spec(name: str) -> HandSpec:
+    if name not in HAND_SPECS:
+        raise ValueError(f"unknown hand {name!r}; known hands: {sorted(HAND_SPECS)} (add a HandSpec to HAND_SPECS)")
+    return HAND_SPECS[name]

@@ -1,0 +1,216 @@
+"""Batched DexRep features for one hand in every env: Surface, Occupancy and the Local-Geo gather."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+
+import numpy as np
+import warp as wp
+
+from dexrep_warp.arrays import as_warp
+from dexrep_warp.clouds import ObjectClouds, WorldClouds
+from dexrep_warp.config import HandSpec
+from dexrep_warp.kernels import dexrep as K
+
+
+def resolve_links(links: Sequence[str], body_names: Sequence[str], what: str) -> list[int]:
+    """Index of each link in ``body_names``: an exact name, else the unique name whose last component
+    after '/' or ':' equals the link."""
+    leaves: dict[str, list[int]] = {}
+    for i, name in enumerate(body_names):
+        leaves.setdefault(re.split(r"[/:]", name)[-1], []).append(i)
+    exact = {name: i for i, name in enumerate(body_names)}
+    out = []
+    for link in links:
+        if link in exact:
+            out.append(exact[link])
+            continue
+        hits = leaves.get(link, [])
+        if len(hits) != 1:
+            shown = ", ".join(list(body_names)[:8]) + (", ..." if len(body_names) > 8 else "")
+            problem = "matches several bodies" if hits else "is not a body of the model"
+            raise ValueError(f"{what}: link {link!r} {problem} (bodies: {shown}); fix the HandSpec link names")
+        out.append(hits[0])
+    return out
+
+
+class DexRepExtractor:
+    """DexRep of one hand in ``num_envs`` envs, written into preallocated device arrays.
+
+    Args:
+        hand: keypoints, anchor and feature parameters (``hand.config``).
+        body_names: names of one env's bodies, in the order of ``body_q``'s second axis.
+        clouds: :class:`ObjectClouds` (rigid objects, env -> object id) or :class:`WorldClouds`
+            (per-env world-frame clouds, rebuilt every step). Its ``cell_size`` should be
+            ``hand.config.hash_cell_size``.
+        num_envs: number of envs E.
+
+    Outputs (updated in place by :meth:`compute`; ``wp.to_torch`` gives zero-copy tensors):
+        surface (E, 4n): distances (clipped at sigma_max, scaled by 1/sigma_max unless
+            normalize_distance is off) and world-frame unit normals of each keypoint's nearest cloud point.
+            Nothing within sigma_max: distance sigma_max (1.0 scaled), normal (0, 0, 0).
+        occupancy (E, R^3): 0/1 voxels in the anchor frame, x-major: (i, j, k) -> (i * R + j) * R + k.
+        nearest_index (E, n) int32: the nearest point's index within the env's cloud, -1 if none.
+        keypoints (E, n) vec3: world keypoint positions.
+        local_geo (E, D n): filled by :meth:`gather_local_geo`.
+
+    For handover, make one extractor per hand over the same clouds.
+    """
+
+    def __init__(self, hand: HandSpec, body_names: Sequence[str], clouds: ObjectClouds | WorldClouds, num_envs: int):
+        if not isinstance(clouds, (ObjectClouds, WorldClouds)):
+            raise ValueError(f"DexRepExtractor: clouds must be ObjectClouds or WorldClouds, got {type(clouds).__name__}")
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"DexRepExtractor: num_envs must be a positive int, got {num_envs!r}")
+        if hand.num_keypoints == 0:
+            raise ValueError(f"DexRepExtractor: hand {hand.name!r} has no keypoints")
+        if isinstance(clouds, WorldClouds) and clouds.num_clouds != num_envs:
+            raise ValueError(f"DexRepExtractor: WorldClouds holds {clouds.num_clouds} envs, num_envs is {num_envs}")
+        self.hand = hand
+        self.config = hand.config
+        self.clouds = clouds
+        self.device = clouds.device
+        self.num_envs = num_envs
+        self.num_bodies = len(body_names)
+        what = f"DexRepExtractor(hand={hand.name!r})"
+        kp_body = resolve_links([k.link for k in hand.keypoints], body_names, what)
+        (self.anchor_body,) = resolve_links([hand.anchor.link], body_names, what)
+        offsets = np.array([k.offset for k in hand.keypoints], dtype=np.float32).reshape(-1, 3)
+        if not np.isfinite(offsets).all() or not np.isfinite(hand.anchor.offset).all():
+            raise ValueError(f"{what}: keypoint or anchor offsets are not finite")
+        self.keypoint_body = wp.array(np.array(kp_body, dtype=np.int32), dtype=wp.int32, device=self.device)
+        self.keypoint_offset = wp.array(offsets, dtype=wp.vec3, device=self.device)
+        self.anchor_offset = wp.transform(wp.vec3(*hand.anchor.offset), wp.quat_identity())
+
+        n, cfg = hand.num_keypoints, self.config
+        self.num_keypoints = n
+        self.surface = wp.zeros((num_envs, 4 * n), dtype=wp.float32, device=self.device)
+        self.occupancy = wp.zeros((num_envs, cfg.num_voxels), dtype=wp.float32, device=self.device)
+        self.nearest_index = wp.full((num_envs, n), -1, dtype=wp.int32, device=self.device)
+        self.keypoints = wp.zeros((num_envs, n), dtype=wp.vec3, device=self.device)
+        self.local_geo: wp.array | None = None
+        self._env_slot: wp.array | None = None  # env -> cloud of the last compute(), for the gather
+        self._checked_inputs = False
+
+    # ------------------------------------------------------------------ inputs
+    def _bind_inputs(self, body_q, object_pose, object_id):
+        E, B = self.num_envs, self.num_bodies
+        what = f"DexRepExtractor(hand={self.hand.name!r}).compute"
+        if isinstance(body_q, wp.array) and body_q.ndim == 1 and body_q.shape[0] == E * B:
+            body_q = body_q.reshape((E, B))  # Newton's flat body_q of identical worlds
+        body_q = as_warp(body_q, wp.transform, (E, B), f"{what} body_q", self.device)
+        if isinstance(self.clouds, WorldClouds):
+            if object_pose is not None or object_id is not None:
+                raise ValueError(f"{what}: WorldClouds are in the world frame; pass no object_pose/object_id")
+            return body_q, self.clouds.env_slot, self.clouds.identity
+        if object_pose is None or object_id is None:
+            raise ValueError(f"{what}: ObjectClouds need object_pose (E,) transforms and object_id (E,) int32")
+        object_pose = as_warp(object_pose, wp.transform, (E,), f"{what} object_pose", self.device)
+        object_id = as_warp(object_id, wp.int32, (E,), f"{what} object_id", self.device)
+        return body_q, object_id, object_pose
+
+    def _check_values_once(self, body_q, env_slot, cloud_to_world):
+        # One host copy on the first call only: the step itself never syncs.
+        what = f"DexRepExtractor(hand={self.hand.name!r}).compute"
+        if not np.isfinite(body_q.numpy()).all():
+            raise ValueError(f"{what}: body_q has non-finite poses; check the simulation state before the first call")
+        if not np.isfinite(cloud_to_world.numpy()).all():
+            raise ValueError(f"{what}: object_pose has non-finite entries")
+        ids = env_slot.numpy()
+        if ids.min() < 0 or ids.max() >= self.clouds.num_clouds:
+            raise ValueError(
+                f"{what}: object_id must lie in [0, {self.clouds.num_clouds}), got [{ids.min()}, {ids.max()}]"
+            )
+        self._checked_inputs = True
+
+    # ------------------------------------------------------------------ features
+    def compute(self, body_q, object_pose=None, object_id=None):
+        """Fill surface, occupancy, nearest_index and keypoints.
+
+        body_q: (E, B) transforms of every body of each env (or Newton's flat (E * B,) body_q).
+        object_pose: (E,) object transforms, object_id: (E,) int32 -- for ObjectClouds only.
+        Launches only (no host sync after the first call), so it can be captured in a CUDA graph.
+        """
+        body_q, env_slot, cloud_to_world = self._bind_inputs(body_q, object_pose, object_id)
+        if not self._checked_inputs:
+            self._check_values_once(body_q, env_slot, cloud_to_world)
+        self._env_slot = env_slot
+        cfg, c = self.config, self.clouds
+        wp.launch(
+            K.surface_kernel,
+            dim=(self.num_envs, self.num_keypoints),
+            inputs=[
+                c.grid.id, c.points, c.normals, c.slot_start, c.slot_center, c.slot_radius,
+                env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
+                cfg.sigma_max, cfg.search_radius, 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0,
+                int(cfg.surface_layout == "normals_first"),
+            ],
+            outputs=[self.surface, self.nearest_index, self.keypoints],
+            device=self.device,
+        )  # fmt: skip
+        if cfg.occupancy_mode == "any_point":
+            self.occupancy.zero_()
+            wp.launch(
+                K.occupancy_any_point_kernel,
+                dim=(self.num_envs, c.max_count),
+                inputs=[
+                    c.points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q,
+                    self.anchor_body, self.anchor_offset, 1.0 / cfg.voxel_size, cfg.resolution,
+                ],
+                outputs=[self.occupancy],
+                device=self.device,
+            )  # fmt: skip
+        else:
+            wp.launch(
+                K.occupancy_near_center_kernel,
+                dim=(self.num_envs, cfg.num_voxels),
+                inputs=[
+                    c.grid.id, c.points, c.slot_center, c.slot_radius, env_slot, cloud_to_world, body_q,
+                    self.anchor_body, self.anchor_offset, cfg.voxel_size, cfg.resolution,
+                ],
+                outputs=[self.occupancy],
+                device=self.device,
+            )  # fmt: skip
+
+    def gather_local_geo(self, point_features) -> wp.array:
+        """Fill and return local_geo (E, D n): each keypoint's nearest point's feature row, zeros if none.
+
+        point_features: (total cloud points, D) float32 -- one row per point of ObjectClouds, in its order
+        (features cached per object type) -- or (E, P, D) -- per env, P >= the clouds' max point count
+        (features recomputed every step). Uses the indices of the last :meth:`compute`: no second search.
+        """
+        what = f"DexRepExtractor(hand={self.hand.name!r}).gather_local_geo point_features"
+        shape = tuple(point_features.shape)
+        if len(shape) == 3:
+            E, P, D = shape
+            if E != self.num_envs or P < self.clouds.max_count:
+                raise ValueError(
+                    f"{what}: per-env features need shape ({self.num_envs}, >= {self.clouds.max_count}, D), got {shape}"
+                )
+            rows_per_env = P
+            flat_shape = (E * P, D)
+            point_features = point_features.reshape(flat_shape)  # a view for wp.array and contiguous tensors
+        elif len(shape) == 2:
+            if isinstance(self.clouds, WorldClouds):
+                raise ValueError(f"{what}: WorldClouds change every step; pass per-env features (E, P, D)")
+            if shape[0] != self.clouds.num_points:
+                raise ValueError(f"{what}: need one row per cloud point ({self.clouds.num_points}, D), got {shape}")
+            rows_per_env = 0
+            flat_shape = shape
+        else:
+            raise ValueError(f"{what}: need (points, D) or (E, P, D), got shape {shape}")
+        features = as_warp(point_features, wp.float32, flat_shape, what, self.device)
+        dim = flat_shape[1]
+        if self.local_geo is None or self.local_geo.shape[1] != dim * self.num_keypoints:
+            self.local_geo = wp.zeros((self.num_envs, dim * self.num_keypoints), dtype=wp.float32, device=self.device)
+        if self._env_slot is None:
+            raise ValueError(f"{what}: call compute() first; the gather reuses its nearest-point indices")
+        wp.launch(
+            K.gather_local_geo_kernel,
+            dim=(self.num_envs, self.num_keypoints, dim),
+            inputs=[features, rows_per_env, self.clouds.slot_start, self._env_slot, self.nearest_index],
+            outputs=[self.local_geo],
+            device=self.device,
+        )
+        return self.local_geo

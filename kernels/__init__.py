@@ -1,0 +1,1 @@
+"""Warp kernels of dexrep-warp, installed as ``dexrep_warp.kernels``."""

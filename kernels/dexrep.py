@@ -1,0 +1,242 @@
+"""Warp kernels for the three DexRep features.
+
+Conventions shared by every kernel:
+
+* A *cloud* is a set of points with unit normals held in one flat buffer; the points of cloud ``s`` are
+  ``points[slot_start[s] : slot_start[s] + slot_count[s]]`` and carry hash-grid group ``s``. For rigid
+  objects a cloud is one object type in its own frame (built once); for per-step clouds it is one env's
+  cloud in the world frame (rebuilt every step). ``env_slot[e]`` says which cloud env ``e`` looks at and
+  ``cloud_to_world[e]`` where that cloud is (the object pose, or identity for world-frame clouds).
+* Queries are moved into the cloud's frame, so a rigid cloud's grid never changes.
+* Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
+"""
+
+import warp as wp
+
+# Widens every hash-grid query so that rounding in the query's cell range can never drop a point that
+# lies exactly on the search sphere (coordinates are O(1 m), float32 ulp is ~1e-7 m).
+QUERY_PAD = wp.constant(1.0e-6)
+FLOAT_MAX = wp.constant(3.0e38)
+
+
+@wp.func
+def vec3_is_finite(v: wp.vec3) -> bool:
+    return wp.isfinite(v[0]) and wp.isfinite(v[1]) and wp.isfinite(v[2])
+
+
+@wp.func
+def may_reach_cloud(q: wp.vec3, center: wp.vec3, radius: float, reach: float) -> bool:
+    """False when no point of the cloud's bounding sphere lies within ``reach`` of ``q``."""
+    return wp.length(q - center) - radius <= reach
+
+
+@wp.kernel
+def surface_kernel(
+    grid: wp.uint64,
+    cloud_points: wp.array(dtype=wp.vec3),
+    cloud_normals: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    slot_center: wp.array(dtype=wp.vec3),
+    slot_radius: wp.array(dtype=wp.float32),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    sigma_max: float,
+    first_radius: float,
+    distance_scale: float,
+    normals_first: int,
+    # outputs
+    surface: wp.array2d(dtype=wp.float32),
+    nearest_local: wp.array2d(dtype=wp.int32),
+    keypoints_world: wp.array2d(dtype=wp.vec3),
+):
+    """One thread per (env, keypoint): exact nearest cloud point within ``sigma_max``.
+
+    The search radius starts at ``first_radius`` and doubles up to ``sigma_max``; a round ends the search
+    once its best distance is within its own radius, because every point inside that radius was visited.
+    Keypoints near the surface (the ones that matter) therefore touch only a few cells.
+    """
+    e, j = wp.tid()
+    n = keypoint_body.shape[0]
+    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    keypoints_world[e, j] = kp
+
+    s = env_slot[e]
+    to_world = cloud_to_world[e]
+    q = wp.transform_point(wp.transform_inverse(to_world), kp)
+
+    best = int(-1)
+    best_d2 = FLOAT_MAX
+    if vec3_is_finite(q) and may_reach_cloud(q, slot_center[s], slot_radius[s], sigma_max):
+        r = wp.min(first_radius, sigma_max)
+        searching = bool(True)
+        while searching:
+            query = wp.hash_grid_query(grid, q, r + QUERY_PAD, s)
+            i = int(0)
+            while wp.hash_grid_query_next(query, i):
+                d2 = wp.length_sq(cloud_points[i] - q)
+                # smallest index on exact ties: the result does not depend on traversal order
+                if d2 < best_d2 or (d2 == best_d2 and i < best):
+                    best_d2 = d2
+                    best = i
+            if best_d2 <= r * r or r >= sigma_max:
+                searching = False
+            else:
+                r = wp.min(2.0 * r, sigma_max)
+
+    dist = sigma_max
+    normal = wp.vec3(0.0)
+    local = int(-1)
+    if best >= 0 and best_d2 <= sigma_max * sigma_max:
+        dist = wp.sqrt(best_d2)
+        normal = wp.quat_rotate(wp.transform_get_rotation(to_world), cloud_normals[best])
+        local = best - slot_start[s]
+
+    nearest_local[e, j] = local
+    d_out = dist * distance_scale
+    if normals_first != 0:
+        surface[e, 3 * j + 0] = normal[0]
+        surface[e, 3 * j + 1] = normal[1]
+        surface[e, 3 * j + 2] = normal[2]
+        surface[e, 3 * n + j] = d_out
+    else:
+        surface[e, 4 * j + 0] = d_out
+        surface[e, 4 * j + 1] = normal[0]
+        surface[e, 4 * j + 2] = normal[1]
+        surface[e, 4 * j + 3] = normal[2]
+
+
+@wp.kernel
+def occupancy_any_point_kernel(
+    cloud_points: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    slot_count: wp.array(dtype=wp.int32),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    anchor_body: int,
+    anchor_offset: wp.transform,
+    inv_voxel_size: float,
+    resolution: int,
+    occupancy: wp.array2d(dtype=wp.float32),
+):
+    """One thread per (env, cloud point): mark the voxel the point falls in (the paper's definition).
+
+    Scattering points costs O(points) per env, where asking every voxel for a neighbour would cost
+    O(voxels x candidates); ``occupancy`` must be zeroed first. Voxels are half-open, [lo, hi) on each
+    axis, so a point exactly on a face between two voxels belongs to the upper one, and a point on the
+    grid's upper outer face is outside.
+    """
+    e, i = wp.tid()
+    s = env_slot[e]
+    if i >= slot_count[s]:
+        return
+    anchor = body_q[e, anchor_body] * anchor_offset
+    cloud_to_anchor = wp.transform_inverse(anchor) * cloud_to_world[e]
+    p = wp.transform_point(cloud_to_anchor, cloud_points[slot_start[s] + i])
+    g = p * inv_voxel_size + wp.vec3(0.5 * float(resolution))
+    res = float(resolution)
+    # NaN fails every comparison, so non-finite poses mark nothing
+    if g[0] >= 0.0 and g[0] < res and g[1] >= 0.0 and g[1] < res and g[2] >= 0.0 and g[2] < res:
+        ix = wp.min(int(wp.floor(g[0])), resolution - 1)
+        iy = wp.min(int(wp.floor(g[1])), resolution - 1)
+        iz = wp.min(int(wp.floor(g[2])), resolution - 1)
+        # every writer stores the same value, so the race is benign
+        occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0
+
+
+@wp.kernel
+def occupancy_near_center_kernel(
+    grid: wp.uint64,
+    cloud_points: wp.array(dtype=wp.vec3),
+    slot_center: wp.array(dtype=wp.vec3),
+    slot_radius: wp.array(dtype=wp.float32),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    anchor_body: int,
+    anchor_offset: wp.transform,
+    voxel_size: float,
+    resolution: int,
+    occupancy: wp.array2d(dtype=wp.float32),
+):
+    """One thread per (env, voxel): 1 when a cloud point lies within voxel_size / 2 of the voxel centre.
+
+    This is the authors' code's definition (a shell test around each centre; points in voxel corners are
+    missed). Flattened x-major: voxel (i, j, k) is column (i * R + j) * R + k.
+    """
+    e, v = wp.tid()
+    ix = v // (resolution * resolution)
+    iy = (v // resolution) % resolution
+    iz = v % resolution
+    half = 0.5 * float(resolution)
+    c_anchor = wp.vec3(
+        (float(ix) + 0.5 - half) * voxel_size,
+        (float(iy) + 0.5 - half) * voxel_size,
+        (float(iz) + 0.5 - half) * voxel_size,
+    )
+    anchor = body_q[e, anchor_body] * anchor_offset
+    world_to_cloud = wp.transform_inverse(cloud_to_world[e])
+    q = wp.transform_point(world_to_cloud * anchor, c_anchor)
+
+    s = env_slot[e]
+    reach = 0.5 * voxel_size
+    occupied = float(0.0)
+    if vec3_is_finite(q) and may_reach_cloud(q, slot_center[s], slot_radius[s], reach):
+        query = wp.hash_grid_query(grid, q, reach + QUERY_PAD, s)
+        i = int(0)
+        while wp.hash_grid_query_next(query, i):
+            if wp.length_sq(cloud_points[i] - q) <= reach * reach:
+                occupied = 1.0
+    occupancy[e, v] = occupied
+
+
+@wp.kernel
+def gather_local_geo_kernel(
+    point_features: wp.array2d(dtype=wp.float32),
+    rows_per_env: int,
+    slot_start: wp.array(dtype=wp.int32),
+    env_slot: wp.array(dtype=wp.int32),
+    nearest_local: wp.array2d(dtype=wp.int32),
+    local_geo: wp.array2d(dtype=wp.float32),
+):
+    """One thread per (env, keypoint, channel): copy the nearest point's feature row (zeros if none).
+
+    ``rows_per_env == 0``: one feature row per cloud point, aligned with the cloud buffer (features
+    cached per object type). ``rows_per_env == P``: row ``e * P + i`` is point ``i`` of env ``e``
+    (features recomputed per env and step).
+    """
+    e, j, c = wp.tid()
+    dim = point_features.shape[1]
+    i = nearest_local[e, j]
+    value = float(0.0)
+    if i >= 0:
+        row = int(0)
+        if rows_per_env > 0:
+            row = e * rows_per_env + i
+        else:
+            row = slot_start[env_slot[e]] + i
+        value = point_features[row, c]
+    local_geo[e, j * dim + c] = value
+
+
+@wp.kernel
+def stage_world_clouds_kernel(
+    points_in: wp.array2d(dtype=wp.vec3),
+    normals_in: wp.array2d(dtype=wp.vec3),
+    counts: wp.array(dtype=wp.int32),
+    points: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    groups: wp.array(dtype=wp.int32),
+):
+    """Copy per-env world-frame clouds into the flat grid buffer; padding points get group -1."""
+    e, i = wp.tid()
+    k = e * points_in.shape[1] + i
+    points[k] = points_in[e, i]
+    normals[k] = normals_in[e, i]
+    if i < counts[e]:
+        groups[k] = e
+    else:
+        groups[k] = -1
