@@ -9,10 +9,10 @@ _TORCH_DTYPE_NAMES = {wp.float32: "float32", wp.int32: "int32"}
 
 def _scalar_and_width(dtype):
     """(scalar type, trailing width) of a Warp dtype: vec3 -> (float32, 3), transform -> (float32, 7)."""
-    length = getattr(dtype, "_length_", None)
-    if length is None:
+    scalar = getattr(dtype, "_wp_scalar_type_", None)
+    if scalar is None:
         return dtype, None
-    return dtype._wp_scalar_type_, length
+    return scalar, dtype._length_
 
 
 def as_warp(x, dtype, shape: tuple[int, ...], what: str, device) -> wp.array:

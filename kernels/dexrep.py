@@ -140,9 +140,9 @@ def occupancy_any_point_kernel(
     res = float(resolution)
     # NaN fails every comparison, so non-finite poses mark nothing
     if g[0] >= 0.0 and g[0] < res and g[1] >= 0.0 and g[1] < res and g[2] >= 0.0 and g[2] < res:
-        ix = wp.min(int(wp.floor(g[0])), resolution - 1)
-        iy = wp.min(int(wp.floor(g[1])), resolution - 1)
-        iz = wp.min(int(wp.floor(g[2])), resolution - 1)
+        ix = int(wp.floor(g[0]))
+        iy = int(wp.floor(g[1]))
+        iz = int(wp.floor(g[2]))
         # every writer stores the same value, so the race is benign
         occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0
 

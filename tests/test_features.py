@@ -1,0 +1,297 @@
+"""The Warp DexRep kernels (CPU device) against the numpy/scipy reference in dexrep_warp.reference."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from conftest import BODY_NAMES, DEVICE, SEED, object_clouds, random_scene, to_wp
+from scipy.spatial.transform import Rotation
+
+import dexrep_warp as dw
+from dexrep_warp import reference as ref
+
+NUM_ENVS = 64
+PAPER = dw.DexRepConfig.paper("reorient")
+AUTHORS = dw.DexRepConfig.authors(surface_layout="interleaved", normalize_distance=False)
+
+
+def poison(ex: dw.DexRepExtractor):
+    """Fill every output with garbage so that a value the kernels fail to write is caught."""
+    for arr in (ex.surface, ex.occupancy, ex.local_geo):
+        if arr is not None:
+            arr.fill_(float("nan"))
+    ex.nearest_index.fill_(-7)
+    ex.keypoints.fill_(wp.vec3(float("nan")))
+
+
+def env_cloud(clouds: dw.ObjectClouds, k: int):
+    s, c = clouds.starts_host[k], clouds.counts_host[k]
+    return clouds.points.numpy()[s : s + c].astype(np.float64), clouds.normals.numpy()[s : s + c].astype(np.float64)
+
+
+def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context=""):
+    """Compare every output of ``ex`` (after compute) with the reference, env by env."""
+    cfg = ex.config
+    msg = f"seed {SEED} {context}"
+    surface, occ, near = ex.surface.numpy(), ex.occupancy.numpy(), ex.nearest_index.numpy()
+    kps = ex.keypoints.numpy()
+    assert np.isfinite(surface).all() and np.isfinite(occ).all(), msg
+    assert (near >= -1).all(), f"unwritten nearest_index: {msg}"
+    kp_body, kp_off = ex.keypoint_body.numpy(), ex.keypoint_offset.numpy().astype(np.float64)
+    anchor_off = np.array(ex.hand.anchor.offset)
+    scale = 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0
+    n = ex.num_keypoints
+    for e in range(ex.num_envs):
+        pts, nrm = env_cloud(clouds, ids[e])
+        r = ref.dexrep_env(pts, nrm, obj[e], bodies[e], kp_body, kp_off, ex.anchor_body, anchor_off, cfg)
+        where = f"env {e} object {ids[e]} {msg}"
+        np.testing.assert_allclose(kps[e], r["keypoints"], atol=2e-6, err_msg=where)
+        if cfg.surface_layout == "normals_first":
+            normals, dist = surface[e, : 3 * n].reshape(n, 3), surface[e, 3 * n :]
+        else:
+            packed = surface[e].reshape(n, 4)
+            normals, dist = packed[:, 1:], packed[:, 0]
+        # Distances must be exact (up to float32); the index may differ only on a tie or right at sigma_max.
+        at_edge = np.abs(r["raw_distance"] - cfg.sigma_max) < ref.AMBIGUITY
+        np.testing.assert_allclose(dist[~at_edge], r["distance"][~at_edge] * scale, atol=2e-6, err_msg=where)
+        world_pts = ref.apply_pose(obj[e], pts)
+        world_nrm = Rotation.from_quat(obj[e, 3:]).apply(nrm)
+        for j in range(n):
+            i = near[e, j]
+            if at_edge[j]:
+                continue
+            if r["index"][j] < 0:
+                assert i == -1 and np.all(normals[j] == 0), f"keypoint {j}: {where}"
+                continue
+            assert i >= 0, f"keypoint {j} found nothing within sigma_max: {where}"
+            # a tie may pick another point, but at the same distance
+            d_kernel = np.linalg.norm(world_pts[i] - r["keypoints"][j])
+            assert abs(d_kernel - r["raw_distance"][j]) < 2e-6, f"keypoint {j} picked a farther point: {where}"
+            np.testing.assert_allclose(normals[j], world_nrm[i], atol=2e-6, err_msg=f"keypoint {j}: {where}")
+        lo, hi = r["occupancy_lower"], r["occupancy_upper"]
+        bad = (occ[e] < lo) | (occ[e] > hi)
+        assert not bad.any(), f"occupancy differs in voxels {np.flatnonzero(bad)[:10]}: {where}"
+        assert set(np.unique(occ[e])) <= {0.0, 1.0}, where
+    if features is not None:
+        flat = features if features.ndim == 2 else None
+        lg = ex.local_geo.numpy().reshape(ex.num_envs, n, -1)
+        for e in range(ex.num_envs):
+            for j in range(n):
+                i = near[e, j]
+                if i < 0:
+                    expect = np.zeros(lg.shape[-1])
+                elif flat is not None:
+                    expect = flat[clouds.starts_host[ids[e]] + i]
+                else:
+                    expect = features[e, i]
+                np.testing.assert_array_equal(lg[e, j], expect, err_msg=f"env {e} keypoint {j} {msg}")
+
+
+@pytest.mark.parametrize("cfg", [PAPER, AUTHORS], ids=["paper", "authors"])
+def test_random_scenes_match_reference(rng, cfg):
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
+    clouds = object_clouds(rng, cfg)
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, NUM_ENVS)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    features = rng.normal(size=(clouds.num_points, 64)).astype(np.float32)
+    # two rounds on the same extractor: outputs must be fully rewritten each call
+    for round_ in range(2):
+        if round_:
+            obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+        poison(ex)
+        ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+        ex.gather_local_geo(wp.array(features, dtype=wp.float32, device=DEVICE))
+        check_against_reference(ex, clouds, obj, ids, bodies, features, context=f"round {round_}")
+    assert (ex.nearest_index.numpy() >= 0).any() and (ex.nearest_index.numpy() == -1).any(), "scene lacks a case"
+    assert ex.occupancy.numpy().any(), "scene never occupies a voxel"
+
+
+def test_torch_inputs_and_per_env_features(rng):
+    clouds = object_clouds(rng, PAPER, num_points=256)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    t = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
+    poison(ex)
+    ex.compute(t(bodies), t(obj), torch.tensor(ids))
+    features = rng.normal(size=(NUM_ENVS, clouds.max_count + 3, 16)).astype(np.float32)
+    ex.gather_local_geo(torch.tensor(features))
+    check_against_reference(ex, clouds, obj, ids, bodies, features)
+
+
+def test_world_clouds_rebuilt_per_step(rng):
+    """Per-env world-frame clouds with different valid counts give the reference's answer too."""
+    clouds = object_clouds(rng, PAPER, num_points=512)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    world = dw.WorldClouds(NUM_ENVS, clouds.max_count, PAPER.hash_cell_size, device=DEVICE)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, world, NUM_ENVS)
+    for step in range(2):  # the second update must replace the first cloud entirely
+        if step:
+            obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+        pts = np.full((NUM_ENVS, clouds.max_count, 3), 1e3)  # padding far away, and never a candidate
+        nrm = np.zeros((NUM_ENVS, clouds.max_count, 3))
+        counts = np.zeros(NUM_ENVS, dtype=np.int32)
+        per_env_pts, per_env_nrm = [], []
+        for e in range(NUM_ENVS):
+            p, n = env_cloud(clouds, ids[e])
+            p_w = ref.apply_pose(obj[e], p)
+            n_w = Rotation.from_quat(obj[e, 3:]).apply(n)
+            pts[e, : len(p)], nrm[e, : len(p)], counts[e] = p_w, n_w, len(p)
+            per_env_pts.append(p_w)
+            per_env_nrm.append(n_w)
+        world.update(to_wp(pts, wp.vec3), to_wp(nrm, wp.vec3), to_wp(counts, wp.int32))
+        poison(ex)
+        ex.compute(to_wp(bodies, wp.transform))
+        # the reference sees the world cloud with an identity pose
+        world_set = dw.ObjectClouds(per_env_pts, per_env_nrm, PAPER.hash_cell_size, device=DEVICE)
+        identity = np.tile([0, 0, 0, 0, 0, 0, 1.0], (NUM_ENVS, 1))
+        check_against_reference(ex, world_set, identity, np.arange(NUM_ENVS), bodies, context=f"step {step}")
+
+
+def test_nothing_within_sigma_max(rng):
+    clouds = object_clouds(rng, PAPER, num_points=128)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 4)
+    obj, ids, bodies = random_scene(rng, 4, clouds.num_clouds)
+    bodies[..., :3] += np.array([1.0, 0.0, 0.0])  # the whole hand 1 m away from every object
+    poison(ex)
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    ex.gather_local_geo(wp.ones((clouds.num_points, 8), dtype=wp.float32, device=DEVICE))
+    n = ex.num_keypoints
+    surface = ex.surface.numpy()
+    np.testing.assert_array_equal(surface[:, 3 * n :], 1.0)  # sigma_max, scaled
+    np.testing.assert_array_equal(surface[:, : 3 * n], 0.0)  # no normal
+    np.testing.assert_array_equal(ex.nearest_index.numpy(), -1)
+    np.testing.assert_array_equal(ex.local_geo.numpy(), 0.0)
+    np.testing.assert_array_equal(ex.occupancy.numpy(), 0.0)
+
+
+def _single_body_hand(cfg, keypoints):
+    return dw.HandSpec("probe", tuple(dw.Keypoint("probe", tuple(k)) for k in keypoints), dw.Keypoint("probe"), cfg)
+
+
+def test_one_point_cloud_exact_distances():
+    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False)
+    point = np.array([[0.013, -0.017, 0.034]])
+    clouds = dw.ObjectClouds([point], [np.array([[0.0, 0.0, 2.0]])], cfg.hash_cell_size, device=DEVICE)
+    # keypoints at distances 0 (on the point), 0.05, just inside and just outside sigma_max
+    offsets = point + np.array([[0, 0, 0], [0.05, 0, 0], [0, 0.0999, 0], [0, 0, -0.1001]])
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, offsets), ["probe"], clouds, 1)
+    ex.compute(to_wp(np.array([[[0, 0, 0, 0, 0, 0, 1.0]]]), wp.transform), to_wp(np.array([[0, 0, 0, 0, 0, 0, 1.0]]), wp.transform), to_wp(np.zeros(1), wp.int32))  # fmt: skip
+    dist = ex.surface.numpy()[0, 12:]
+    np.testing.assert_allclose(dist, [0.0, 0.05, 0.0999, 0.1], atol=1e-6)
+    np.testing.assert_array_equal(ex.nearest_index.numpy()[0], [0, 0, 0, -1])
+    np.testing.assert_allclose(ex.surface.numpy()[0, :3], [0, 0, 1])  # normal was normalised
+    occ = ex.occupancy.numpy()[0].reshape(10, 10, 10)
+    assert occ.sum() == 1 and occ[6, 3, 8] == 1  # floor(p / l_v + 5) = floor(6.3, 3.3, 8.4)
+
+
+def test_points_and_keypoints_on_cell_and_voxel_faces():
+    """Dyadic sizes make every coordinate exact in float32, so faces are hit exactly."""
+    lv = 2.0**-6  # 0.015625 m voxels, also the hash-grid cell
+    cfg = dw.DexRepConfig(sigma_max=0.125, voxel_size=lv, normalize_distance=False)
+    ticks = np.arange(-6, 7) * lv  # includes both outer faces at +-5 l_v and one voxel beyond
+    grid = np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), -1).reshape(-1, 3)
+    normals = np.tile([1.0, 0.0, 0.0], (len(grid), 1))
+    clouds = dw.ObjectClouds([grid], [normals], cfg.hash_cell_size, device=DEVICE)
+    # keypoints on cell faces/corners (distance 0 to a point) and halfway between points (distance lv/2)
+    kps = np.array([[0, 0, 0], [lv, -2 * lv, 3 * lv], [0.5 * lv, 0, 0], [0.5 * lv, 0.5 * lv, 0.5 * lv]])
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1)
+    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    n = len(kps)
+    np.testing.assert_allclose(ex.surface.numpy()[0, 3 * n :], [0, 0, 0.5 * lv, 0.5 * np.sqrt(3) * lv], atol=1e-7)
+    # Half-open voxels: a point on a face belongs to the upper voxel; points on the upper outer face
+    # (+5 l_v) and beyond are outside, the lower outer face (-5 l_v) is inside. So ticks -5..4 occupy.
+    occ = ex.occupancy.numpy()[0].reshape(10, 10, 10)
+    np.testing.assert_array_equal(occ, 1.0)
+    # a cloud only on the lower outer face x = -5 l_v fills the i = 0 slab; only on the upper face, nothing
+    for face, slab in ((-5 * lv, 0), (5 * lv, None)):
+        pts = grid[grid[:, 0] == face]
+        one = dw.ObjectClouds([pts], [normals[: len(pts)]], cfg.hash_cell_size, device=DEVICE)
+        ex_face = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], one, 1)
+        ex_face.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+        expect = np.zeros((10, 10, 10))
+        if slab is not None:
+            expect[slab] = 1.0
+        np.testing.assert_array_equal(ex_face.occupancy.numpy()[0].reshape(10, 10, 10), expect, err_msg=f"face {face}")
+    # the authors' centre test misses all of them: corners are sqrt(3)/2 l_v from the centre
+    authors = dataclasses.replace(cfg, occupancy_mode="near_center")
+    ex2 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], clouds, 1)
+    ex2.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    np.testing.assert_array_equal(ex2.occupancy.numpy(), 0.0)
+
+
+@pytest.mark.parametrize("axis", ["identity", "x", "y", "z"])
+def test_identity_and_half_turn_rotations(rng, axis):
+    clouds = object_clouds(rng, PAPER, num_points=512, with_single_point=False)
+    obj, ids, bodies = random_scene(rng, 16, clouds.num_clouds, reach=0.08)
+    quat = [0, 0, 0, 1.0] if axis == "identity" else Rotation.from_euler(axis, np.pi).as_quat()
+    obj[:, 3:] = quat
+    bodies[..., 3:] = quat  # anchor and links share the rotation: occupancy sees the object turned
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 16)
+    poison(ex)
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    check_against_reference(ex, clouds, obj, ids, bodies, context=axis)
+
+
+def test_two_hands_share_one_cloud_set(rng):
+    """Handover: each hand has its own extractor and features over the same object clouds."""
+    clouds = object_clouds(rng, PAPER, num_points=256)
+    names = [f"right/{b}" for b in BODY_NAMES] + [f"left/{b.split(':')[-1]}" for b in BODY_NAMES]
+    right_links = {k.link: f"right/robot0:{k.link}" for k in dw.SHADOW_HAND.keypoints}
+
+    def rename(spec, table):
+        kps = tuple(dataclasses.replace(k, link=table[k.link]) for k in spec.keypoints)
+        return dataclasses.replace(spec, keypoints=kps, anchor=dataclasses.replace(spec.anchor, link=table[spec.anchor.link]))
+
+    left = rename(dw.SHADOW_HAND, {k.link: f"left/{k.link}" for k in dw.SHADOW_HAND.keypoints})
+    right = rename(dw.SHADOW_HAND, right_links)
+    obj, ids, bodies = random_scene(rng, 8, clouds.num_clouds)
+    _, _, bodies2 = random_scene(rng, 8, clouds.num_clouds)
+    both = np.concatenate([bodies, bodies2], axis=1)
+    ex_r = dw.DexRepExtractor(right, names, clouds, 8)
+    ex_l = dw.DexRepExtractor(left, names, clouds, 8)
+    for ex, body_slice in ((ex_r, bodies), (ex_l, bodies2)):
+        poison(ex)
+        ex.compute(to_wp(both, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    # each hand against the reference computed from its own bodies (indices shift by len(BODY_NAMES))
+    n_b = len(BODY_NAMES)
+    assert (ex_l.keypoint_body.numpy() >= n_b).all() and (ex_r.keypoint_body.numpy() < n_b).all()
+    check_against_reference(ex_r, clouds, obj, ids, both, context="right hand")
+    check_against_reference(ex_l, clouds, obj, ids, both, context="left hand")
+    assert not np.array_equal(ex_r.surface.numpy(), ex_l.surface.numpy())
+
+
+def test_repeatable(rng):
+    clouds = object_clouds(rng, PAPER, num_points=256)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    ex.compute(*args)
+    first = (ex.surface.numpy().copy(), ex.occupancy.numpy().copy(), ex.nearest_index.numpy().copy())
+    poison(ex)
+    ex.compute(*args)
+    for a, b in zip(first, (ex.surface.numpy(), ex.occupancy.numpy(), ex.nearest_index.numpy())):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_sample_surface_points_lie_on_the_mesh():
+    import trimesh
+
+    half = np.array([0.03, 0.05, 0.02])
+    mesh = trimesh.creation.box(extents=2 * half)
+    pts, nrm = dw.sample_surface(mesh, 2048, seed=3)
+    assert pts.shape == (2048, 3) and nrm.shape == (2048, 3)
+    # on a box surface: inside the box and on one of its faces
+    scaled = np.abs(pts) / half
+    assert scaled.max() < 1 + 1e-12 and np.abs(scaled.max(axis=1) - 1).max() < 1e-12
+    # area-weighted: the share of points on the two largest faces matches their share of the area
+    on_z = np.abs(scaled[:, 2] - 1) < 1e-12
+    area_z = 2 * 4 * half[0] * half[1] / mesh.area
+    assert abs(on_z.mean() - area_z) < 0.05
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-12)
+    again, _ = dw.sample_surface(mesh, 2048, seed=3)
+    np.testing.assert_array_equal(pts, again)

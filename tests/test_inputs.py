@@ -1,0 +1,137 @@
+"""Bad input gets a one-line ValueError that names the argument."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from conftest import BODY_NAMES, DEVICE, object_clouds, random_scene, to_wp
+
+import dexrep_warp as dw
+
+CFG = dw.SHADOW_HAND.config
+
+
+@pytest.fixture
+def setup(rng):
+    clouds = object_clouds(rng, CFG, num_points=64)
+    obj, ids, bodies = random_scene(rng, 4, clouds.num_clouds)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 4)
+    return ex, clouds, obj, ids, bodies
+
+
+def one_line(excinfo):
+    text = str(excinfo.value)
+    assert "\n" not in text, text
+    return text
+
+
+def test_unknown_link():
+    clouds = dw.ObjectClouds([np.zeros((1, 3))], [np.ones((1, 3))], 0.01, device=DEVICE)
+    with pytest.raises(ValueError, match="'ffdistal' is not a body") as e:
+        dw.DexRepExtractor(dw.SHADOW_HAND, [b for b in BODY_NAMES if "ffdistal" not in b], clouds, 2)
+    one_line(e)
+    with pytest.raises(ValueError, match="matches several bodies"):
+        dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES + ["other/ffdistal"], clouds, 2)
+
+
+def test_unknown_hand_and_bad_config():
+    with pytest.raises(ValueError, match="unknown hand 'allegro_v9'"):
+        dw.get_hand_spec("allegro_v9")
+    with pytest.raises(ValueError, match="sigma_max"):
+        dw.DexRepConfig(sigma_max=-0.1)
+    with pytest.raises(ValueError, match="occupancy_mode"):
+        dw.DexRepConfig(occupancy_mode="dense")
+    with pytest.raises(ValueError, match="unknown task"):
+        dw.DexRepConfig.paper("juggle")
+
+
+@pytest.mark.parametrize(
+    "points, normals, match",
+    [
+        ([], [], "points is empty"),
+        ([np.zeros((0, 3))], [np.zeros((0, 3))], "need \\(P, 3\\) with P >= 1"),
+        ([np.zeros((4, 2))], [np.zeros((4, 2))], "need \\(P, 3\\)"),
+        ([np.zeros((4, 3))], [np.ones((3, 3))], "normals have shape"),
+        ([np.full((4, 3), np.nan)], [np.ones((4, 3))], "non-finite"),
+        ([np.zeros((4, 3))], [np.zeros((4, 3))], "zero-length normals"),
+    ],
+)
+def test_bad_clouds(points, normals, match):
+    with pytest.raises(ValueError, match=match) as e:
+        dw.ObjectClouds(points, normals, 0.01, device=DEVICE)
+    one_line(e)
+
+
+def test_wrong_shapes_and_dtypes(setup):
+    ex, clouds, obj, ids, bodies = setup
+    good = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    cases = [
+        ((to_wp(bodies[:, :-1], wp.transform), good[1], good[2]), "body_q: need a wp.array of transform"),
+        ((good[0], to_wp(obj[:3], wp.transform), good[2]), "object_pose"),
+        ((good[0], good[1], wp.array(ids.astype(np.float32), dtype=wp.float32, device=DEVICE)), "object_id"),
+        ((torch.tensor(bodies, dtype=torch.float64), good[1], good[2]), "body_q: need a torch.float32 tensor"),
+        ((bodies, good[1], good[2]), "body_q: need a wp.array or torch.Tensor, got ndarray"),
+        ((good[0], None, None), "ObjectClouds need object_pose"),
+    ]
+    for args, match in cases:
+        with pytest.raises(ValueError, match=match) as e:
+            ex.compute(*args)
+        one_line(e)
+
+
+def test_non_finite_pose_and_bad_ids_are_caught_on_first_call(setup):
+    ex, clouds, obj, ids, bodies = setup
+    bad = bodies.copy()
+    bad[1, 3, 0] = np.nan
+    with pytest.raises(ValueError, match="body_q has non-finite poses"):
+        ex.compute(to_wp(bad, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    bad_obj = obj.copy()
+    bad_obj[0, 6] = np.inf
+    with pytest.raises(ValueError, match="object_pose has non-finite"):
+        ex.compute(to_wp(bodies, wp.transform), to_wp(bad_obj, wp.transform), to_wp(ids, wp.int32))
+    with pytest.raises(ValueError, match=r"object_id must lie in \[0, "):
+        ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids + 100, wp.int32))
+
+
+def test_nan_after_first_call_yields_empty_features_not_nan(setup):
+    """Later calls do not sync to check values; a NaN pose then reads as 'nothing near', never NaN."""
+    ex, clouds, obj, ids, bodies = setup
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    bodies = bodies.copy()
+    bodies[:] = np.nan
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    n = ex.num_keypoints
+    assert np.isfinite(ex.surface.numpy()).all() and np.isfinite(ex.occupancy.numpy()).all()
+    np.testing.assert_array_equal(ex.surface.numpy()[:, 3 * n :], 1.0)
+    np.testing.assert_array_equal(ex.nearest_index.numpy(), -1)
+    np.testing.assert_array_equal(ex.occupancy.numpy(), 0.0)
+
+
+def test_bad_local_geo_features(setup):
+    ex, clouds, obj, ids, bodies = setup
+    with pytest.raises(ValueError, match="call compute\\(\\) first"):
+        ex.gather_local_geo(wp.zeros((clouds.num_points, 64), dtype=wp.float32, device=DEVICE))
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    for feats, match in [
+        (wp.zeros((clouds.num_points + 1, 64), dtype=wp.float32, device=DEVICE), "one row per cloud point"),
+        (wp.zeros((4, clouds.max_count - 1, 64), dtype=wp.float32, device=DEVICE), "per-env features need shape"),
+        (torch.zeros((clouds.num_points, 64), dtype=torch.float16), "need a torch.float32 tensor"),
+        (wp.zeros(10, dtype=wp.float32, device=DEVICE), "need \\(points, D\\) or \\(E, P, D\\)"),
+    ]:
+        with pytest.raises(ValueError, match=match) as e:
+            ex.gather_local_geo(feats)
+        one_line(e)
+
+
+def test_world_clouds_reject_object_poses(rng):
+    world = dw.WorldClouds(4, 32, 0.01, device=DEVICE)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, world, 4)
+    _, _, bodies = random_scene(rng, 4, 1)
+    with pytest.raises(ValueError, match="pass no object_pose"):
+        ex.compute(to_wp(bodies, wp.transform), to_wp(np.zeros((4, 7)), wp.transform), to_wp(np.zeros(4), wp.int32))
+    with pytest.raises(ValueError, match="WorldClouds.update points"):
+        world.update(wp.zeros((4, 31), dtype=wp.vec3, device=DEVICE), wp.zeros((4, 32), dtype=wp.vec3, device=DEVICE))
+    with pytest.raises(ValueError, match="WorldClouds holds 4 envs"):
+        dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, world, 5)
