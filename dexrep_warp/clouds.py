@@ -68,22 +68,22 @@ class ObjectClouds:
         self.cell_size = float(cell_size)
         counts = np.array([len(p) for p in pts], dtype=np.int32)
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
-        centers = np.stack([0.5 * (p.min(0) + p.max(0)) for p in pts])
-        radii = np.array([np.linalg.norm(p - c, axis=1).max() for p, c in zip(pts, centers)])
         flat = np.concatenate(pts)
+        flat32 = flat.astype(np.float32)
         groups = np.repeat(np.arange(len(pts), dtype=np.int32), counts)
 
         self.num_clouds = len(pts)
         self.max_count = int(counts.max())
         self.counts_host = counts
         self.starts_host = starts
-        self.points = wp.array(flat.astype(np.float32), dtype=wp.vec3, device=self.device)
+        self.points = wp.array(flat32, dtype=wp.vec3, device=self.device)
         self.normals = wp.array(np.concatenate(nrm).astype(np.float32), dtype=wp.vec3, device=self.device)
         self.slot_start = wp.array(starts, dtype=wp.int32, device=self.device)
         self.slot_count = wp.array(counts, dtype=wp.int32, device=self.device)
-        self.slot_center = wp.array(centers.astype(np.float32), dtype=wp.vec3, device=self.device)
-        # float32 rounding of the points must not make the bounding-sphere early-out reject a point
-        self.slot_radius = wp.array((radii * (1 + 1e-6) + 1e-6).astype(np.float32), dtype=wp.float32, device=self.device)
+        # bounding boxes that clip the queries, from the float32 points the kernels read
+        bounds = [(flat32[s : s + c].min(0), flat32[s : s + c].max(0)) for s, c in zip(starts, counts)]
+        self.slot_lower = wp.array(np.stack([b[0] for b in bounds]), dtype=wp.vec3, device=self.device)
+        self.slot_upper = wp.array(np.stack([b[1] for b in bounds]), dtype=wp.vec3, device=self.device)
         self._groups = wp.array(groups, dtype=wp.int32, device=self.device)
         dim = _grid_dims(len(flat))
         self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
@@ -149,9 +149,9 @@ class WorldClouds:
         self._groups = wp.full(total, -1, dtype=wp.int32, device=self.device)
         self.slot_start = wp.array(np.arange(num_envs, dtype=np.int32) * max_points, dtype=wp.int32, device=self.device)
         self.slot_count = wp.zeros(num_envs, dtype=wp.int32, device=self.device)
-        # no bounds are kept for clouds that move every step: the early-out never triggers
-        self.slot_center = wp.zeros(num_envs, dtype=wp.vec3, device=self.device)
-        self.slot_radius = wp.full(num_envs, 1.0e30, dtype=wp.float32, device=self.device)
+        # no bounds are kept for clouds that move every step: queries are never clipped
+        self.slot_lower = wp.full(num_envs, wp.vec3(-1.0e30), dtype=wp.vec3, device=self.device)
+        self.slot_upper = wp.full(num_envs, wp.vec3(1.0e30), dtype=wp.vec3, device=self.device)
         dim = _grid_dims(total)
         self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
         self.grid.reserve(total, with_groups=True)

@@ -25,9 +25,19 @@ def vec3_is_finite(v: wp.vec3) -> bool:
 
 
 @wp.func
-def may_reach_cloud(q: wp.vec3, center: wp.vec3, radius: float, reach: float) -> bool:
-    """False when no point of the cloud's bounding sphere lies within ``reach`` of ``q``."""
-    return wp.length(q - center) - radius <= reach
+def clipped_query(q: wp.vec3, r: float, lower: wp.vec3, upper: wp.vec3):
+    """Centre and half-width of a cube that covers the cube [q - r, q + r] clipped to a cloud's bounding box.
+
+    Every cloud point within r of q lies in that intersection, so querying this smaller cube is exact and
+    visits far fewer cells when the keypoint is far from a small object. A negative half-width means the
+    intersection is empty.
+    """
+    lo = wp.max(q - wp.vec3(r), lower)
+    hi = wp.min(q + wp.vec3(r), upper)
+    half = 0.5 * wp.max(wp.max(hi[0] - lo[0], hi[1] - lo[1]), hi[2] - lo[2])
+    if hi[0] < lo[0] or hi[1] < lo[1] or hi[2] < lo[2]:
+        half = -1.0
+    return 0.5 * (lo + hi), half
 
 
 @wp.kernel
@@ -36,8 +46,8 @@ def surface_kernel(
     cloud_points: wp.array(dtype=wp.vec3),
     cloud_normals: wp.array(dtype=wp.vec3),
     slot_start: wp.array(dtype=wp.int32),
-    slot_center: wp.array(dtype=wp.vec3),
-    slot_radius: wp.array(dtype=wp.float32),
+    slot_lower: wp.array(dtype=wp.vec3),
+    slot_upper: wp.array(dtype=wp.vec3),
     env_slot: wp.array(dtype=wp.int32),
     cloud_to_world: wp.array(dtype=wp.transform),
     body_q: wp.array2d(dtype=wp.transform),
@@ -56,7 +66,8 @@ def surface_kernel(
 
     The search radius starts at ``first_radius`` and doubles up to ``sigma_max``; a round ends the search
     once its best distance is within its own radius, because every point inside that radius was visited.
-    Keypoints near the surface (the ones that matter) therefore touch only a few cells.
+    Keypoints near the surface (the ones that matter) therefore touch only a few cells, and each query
+    cube is clipped to the cloud's bounding box.
     """
     e, j = wp.tid()
     n = keypoint_body.shape[0]
@@ -69,18 +80,22 @@ def surface_kernel(
 
     best = int(-1)
     best_d2 = FLOAT_MAX
-    if vec3_is_finite(q) and may_reach_cloud(q, slot_center[s], slot_radius[s], sigma_max):
+    if vec3_is_finite(q):
+        lower = slot_lower[s]
+        upper = slot_upper[s]
         r = wp.min(first_radius, sigma_max)
         searching = bool(True)
         while searching:
-            query = wp.hash_grid_query(grid, q, r + QUERY_PAD, s)
-            i = int(0)
-            while wp.hash_grid_query_next(query, i):
-                d2 = wp.length_sq(cloud_points[i] - q)
-                # smallest index on exact ties: the result does not depend on traversal order
-                if d2 < best_d2 or (d2 == best_d2 and i < best):
-                    best_d2 = d2
-                    best = i
+            center, half = clipped_query(q, r, lower, upper)
+            if half >= 0.0:
+                query = wp.hash_grid_query(grid, center, half + QUERY_PAD, s)
+                i = int(0)
+                while wp.hash_grid_query_next(query, i):
+                    d2 = wp.length_sq(cloud_points[i] - q)
+                    # smallest index on exact ties: the result does not depend on traversal order
+                    if d2 < best_d2 or (d2 == best_d2 and i < best):
+                        best_d2 = d2
+                        best = i
             if best_d2 <= r * r or r >= sigma_max:
                 searching = False
             else:
@@ -151,8 +166,8 @@ def occupancy_any_point_kernel(
 def occupancy_near_center_kernel(
     grid: wp.uint64,
     cloud_points: wp.array(dtype=wp.vec3),
-    slot_center: wp.array(dtype=wp.vec3),
-    slot_radius: wp.array(dtype=wp.float32),
+    slot_lower: wp.array(dtype=wp.vec3),
+    slot_upper: wp.array(dtype=wp.vec3),
     env_slot: wp.array(dtype=wp.int32),
     cloud_to_world: wp.array(dtype=wp.transform),
     body_q: wp.array2d(dtype=wp.transform),
@@ -184,12 +199,14 @@ def occupancy_near_center_kernel(
     s = env_slot[e]
     reach = 0.5 * voxel_size
     occupied = float(0.0)
-    if vec3_is_finite(q) and may_reach_cloud(q, slot_center[s], slot_radius[s], reach):
-        query = wp.hash_grid_query(grid, q, reach + QUERY_PAD, s)
-        i = int(0)
-        while wp.hash_grid_query_next(query, i):
-            if wp.length_sq(cloud_points[i] - q) <= reach * reach:
-                occupied = 1.0
+    if vec3_is_finite(q):
+        center, half = clipped_query(q, reach, slot_lower[s], slot_upper[s])
+        if half >= 0.0:
+            query = wp.hash_grid_query(grid, center, half + QUERY_PAD, s)
+            i = int(0)
+            while wp.hash_grid_query_next(query, i):
+                if wp.length_sq(cloud_points[i] - q) <= reach * reach:
+                    occupied = 1.0
     occupancy[e, v] = occupied
 
 

@@ -14,7 +14,8 @@ from scipy.spatial.transform import Rotation
 import dexrep_warp as dw
 
 wp.config.quiet = True
-DEVICE = "cpu"
+# CI runs on Warp's CPU device; DEXREP_TEST_DEVICE=cuda:0 runs the same checks on a GPU.
+DEVICE = os.environ.get("DEXREP_TEST_DEVICE", "cpu")
 
 # The Shadow spec's links plus two bodies without keypoints, in a fixed "model" order.
 BODY_NAMES = [
