@@ -114,11 +114,12 @@ def test_torch_inputs_and_per_env_features(rng):
     clouds = object_clouds(rng, PAPER, num_points=256)
     ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS)
     obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
-    t = lambda x: torch.tensor(x, dtype=torch.float32)  # noqa: E731
+    tdev = wp.device_to_torch(DEVICE)
+    t = lambda x: torch.tensor(x, dtype=torch.float32, device=tdev)  # noqa: E731
     poison(ex)
-    ex.compute(t(bodies), t(obj), torch.tensor(ids))
+    ex.compute(t(bodies), t(obj), torch.tensor(ids, device=tdev))
     features = rng.normal(size=(NUM_ENVS, clouds.max_count + 3, 16)).astype(np.float32)
-    ex.gather_local_geo(torch.tensor(features))
+    ex.gather_local_geo(torch.tensor(features, device=tdev))
     check_against_reference(ex, clouds, obj, ids, bodies, features)
 
 
