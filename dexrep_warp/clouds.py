@@ -157,7 +157,9 @@ class WorldClouds:
         self.grid.reserve(total, with_groups=True)
         self.env_slot = wp.array(np.arange(num_envs, dtype=np.int32), dtype=wp.int32, device=self.device)
         self.identity = wp.array(
-            np.tile(np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32), (num_envs, 1)), dtype=wp.transform, device=self.device
+            np.tile(np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32), (num_envs, 1)),
+            dtype=wp.transform,
+            device=self.device,
         )
 
     def update(self, points, normals, counts=None):
@@ -169,7 +171,9 @@ class WorldClouds:
         if counts is None:
             self.slot_count.fill_(self.max_count)
         else:
-            wp.copy(self.slot_count, as_warp(counts, wp.int32, (self.num_clouds,), "WorldClouds.update counts", self.device))
+            wp.copy(
+                self.slot_count, as_warp(counts, wp.int32, (self.num_clouds,), "WorldClouds.update counts", self.device)
+            )
         wp.launch(
             K.stage_world_clouds_kernel,
             dim=shape,
@@ -178,4 +182,3 @@ class WorldClouds:
             device=self.device,
         )
         self.grid.build(self.points, self.cell_size, groups=self._groups)
-

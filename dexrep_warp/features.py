@@ -60,7 +60,9 @@ class DexRepExtractor:
 
     def __init__(self, hand: HandSpec, body_names: Sequence[str], clouds: ObjectClouds | WorldClouds, num_envs: int):
         if not isinstance(clouds, (ObjectClouds, WorldClouds)):
-            raise ValueError(f"DexRepExtractor: clouds must be ObjectClouds or WorldClouds, got {type(clouds).__name__}")
+            raise ValueError(
+                f"DexRepExtractor: clouds must be ObjectClouds or WorldClouds, got {type(clouds).__name__}"
+            )
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"DexRepExtractor: num_envs must be a positive int, got {num_envs!r}")
         if hand.num_keypoints == 0:

@@ -62,7 +62,7 @@ def object_clouds(rng, cfg: dw.DexRepConfig, num_points=2048, with_single_point=
     """Random object set; the last object is a one-point cloud when ``with_single_point``."""
     meshes = random_meshes(rng)
     pts, nrm = [], []
-    for k, m in enumerate(meshes):
+    for m in meshes:
         p, n = dw.sample_surface(m, num_points, seed=int(rng.integers(1 << 30)))
         pts.append(p)
         nrm.append(n)
@@ -94,4 +94,6 @@ def random_scene(rng, num_envs: int, num_objects: int, reach: float = 0.15):
 
 
 def to_wp(x: np.ndarray, dtype) -> wp.array:
-    return wp.array(np.ascontiguousarray(x, dtype=np.float32 if dtype != wp.int32 else np.int32), dtype=dtype, device=DEVICE)
+    return wp.array(
+        np.ascontiguousarray(x, dtype=np.float32 if dtype != wp.int32 else np.int32), dtype=dtype, device=DEVICE
+    )

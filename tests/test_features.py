@@ -180,7 +180,8 @@ def test_one_point_cloud_exact_distances():
     # keypoints at distances 0 (on the point), 0.05, just inside and just outside sigma_max
     offsets = point + np.array([[0, 0, 0], [0.05, 0, 0], [0, 0.0999, 0], [0, 0, -0.1001]])
     ex = dw.DexRepExtractor(_single_body_hand(cfg, offsets), ["probe"], clouds, 1)
-    ex.compute(to_wp(np.array([[[0, 0, 0, 0, 0, 0, 1.0]]]), wp.transform), to_wp(np.array([[0, 0, 0, 0, 0, 0, 1.0]]), wp.transform), to_wp(np.zeros(1), wp.int32))  # fmt: skip
+    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
     dist = ex.surface.numpy()[0, 12:]
     np.testing.assert_allclose(dist, [0.0, 0.05, 0.0999, 0.1], atol=1e-6)
     np.testing.assert_array_equal(ex.nearest_index.numpy()[0], [0, 0, 0, -1])
@@ -213,7 +214,9 @@ def test_points_and_keypoints_on_cell_and_voxel_faces():
         pts = grid[grid[:, 0] == face]
         one = dw.ObjectClouds([pts], [normals[: len(pts)]], cfg.hash_cell_size, device=DEVICE)
         ex_face = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], one, 1)
-        ex_face.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+        ex_face.compute(
+            to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32)
+        )
         expect = np.zeros((10, 10, 10))
         if slab is not None:
             expect[slab] = 1.0
@@ -246,7 +249,9 @@ def test_two_hands_share_one_cloud_set(rng):
 
     def rename(spec, table):
         kps = tuple(dataclasses.replace(k, link=table[k.link]) for k in spec.keypoints)
-        return dataclasses.replace(spec, keypoints=kps, anchor=dataclasses.replace(spec.anchor, link=table[spec.anchor.link]))
+        return dataclasses.replace(
+            spec, keypoints=kps, anchor=dataclasses.replace(spec.anchor, link=table[spec.anchor.link])
+        )
 
     left = rename(dw.SHADOW_HAND, {k.link: f"left/{k.link}" for k in dw.SHADOW_HAND.keypoints})
     right = rename(dw.SHADOW_HAND, right_links)
@@ -255,7 +260,7 @@ def test_two_hands_share_one_cloud_set(rng):
     both = np.concatenate([bodies, bodies2], axis=1)
     ex_r = dw.DexRepExtractor(right, names, clouds, 8)
     ex_l = dw.DexRepExtractor(left, names, clouds, 8)
-    for ex, body_slice in ((ex_r, bodies), (ex_l, bodies2)):
+    for ex in (ex_r, ex_l):
         poison(ex)
         ex.compute(to_wp(both, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
     # each hand against the reference computed from its own bodies (indices shift by len(BODY_NAMES))

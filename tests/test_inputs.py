@@ -117,7 +117,10 @@ def test_bad_local_geo_features(setup):
     for feats, match in [
         (wp.zeros((clouds.num_points + 1, 64), dtype=wp.float32, device=DEVICE), "one row per cloud point"),
         (wp.zeros((4, clouds.max_count - 1, 64), dtype=wp.float32, device=DEVICE), "per-env features need shape"),
-        (torch.zeros((clouds.num_points, 64), dtype=torch.float16, device=wp.device_to_torch(DEVICE)), "need a torch.float32 tensor"),
+        (
+            torch.zeros((clouds.num_points, 64), dtype=torch.float16, device=wp.device_to_torch(DEVICE)),
+            "need a torch.float32 tensor",
+        ),
         (wp.zeros(10, dtype=wp.float32, device=DEVICE), "need \\(points, D\\) or \\(E, P, D\\)"),
     ]:
         with pytest.raises(ValueError, match=match) as e:

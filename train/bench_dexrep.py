@@ -75,7 +75,9 @@ def make_scene(points, normals, num_envs: int, hand: dw.HandSpec, rng: np.random
     rot = Rotation.from_quat(obj[:, 3:])
     B = len(SHADOW_BODIES)
     bodies = np.zeros((num_envs, B, 7))
-    bodies[..., 3:] = Rotation.random(num_envs * B, random_state=int(rng.integers(1 << 30))).as_quat().reshape(num_envs, B, 4)
+    bodies[..., 3:] = (
+        Rotation.random(num_envs * B, random_state=int(rng.integers(1 << 30))).as_quat().reshape(num_envs, B, 4)
+    )
     band = rng.choice(3, size=(num_envs, B), p=[0.6, 0.25, 0.15])
     lo = np.array([0.0, 0.02, 0.10])[band]
     hi = np.array([0.02, 0.08, 0.20])[band]
@@ -238,7 +240,17 @@ def main(argv=None):
     records, rows = [], []
 
     def record(name, value, unit, **extra):
-        records.append({"name": name, "card": card, "commit": args.commit, "envs": E, "value": round(value, 6), "unit": unit, **extra})
+        records.append(
+            {
+                "name": name,
+                "card": card,
+                "commit": args.commit,
+                "envs": E,
+                "value": round(value, 6),
+                "unit": unit,
+                **extra,
+            }
+        )
 
     # ---- correctness on this device: Warp vs the torch reference, same inputs
     t_ref = None
@@ -295,7 +307,8 @@ def main(argv=None):
             # warp's stream is not torch's: run both on torch's current stream for event timing
             stream = wp.stream_from_torch(torch.cuda.current_stream(dev))
             results[cell] = add_row(
-                f"warp_all_features_graph_cell{cell}", timer(lambda: wp.capture_launch(graph, stream=stream), args.reps)
+                f"warp_all_features_graph_cell{cell}",
+                timer(lambda g=graph, s=stream: wp.capture_launch(g, stream=s), args.reps),
             )
         else:
             results[cell] = add_row(f"warp_all_features_cell{cell}", timer(step, args.reps))
@@ -327,13 +340,24 @@ def main(argv=None):
     normal_w = quat_rotate(obj[:, None, 3:], t_ref.normals[ids]).contiguous()
     world.update(cloud_w, normal_w)
     ex_w.compute(body_q)
-    add_row("warp_world_clouds_rebuild+all_features", timer(lambda: (world.update(cloud_w, normal_w), ex_w.compute(body_q)), max(5, args.reps // 5)))
+    add_row(
+        "warp_world_clouds_rebuild+all_features",
+        timer(lambda: (world.update(cloud_w, normal_w), ex_w.compute(body_q)), max(5, args.reps // 5)),
+    )
     if stage_ctx:
         stage_ctx.__exit__(None, None, None)
 
     ref_reps = max(3, args.reps // 5)
-    t_paper = add_row("torch_reference[any_point]", timer(lambda: t_ref(body_q, obj, ids, "any_point"), ref_reps), "cdist surface, scatter occupancy")
-    t_authors = add_row("torch_reference[near_center]", timer(lambda: t_ref(body_q, obj, ids, "near_center"), ref_reps), "cdist surface and occupancy (authors)")
+    t_paper = add_row(
+        "torch_reference[any_point]",
+        timer(lambda: t_ref(body_q, obj, ids, "any_point"), ref_reps),
+        "cdist surface, scatter occupancy",
+    )
+    t_authors = add_row(
+        "torch_reference[near_center]",
+        timer(lambda: t_ref(body_q, obj, ids, "near_center"), ref_reps),
+        "cdist surface and occupancy (authors)",
+    )
     warp_best = results[best_cell]
     warp_authors = next(r[1] for r in rows if r[0] == "warp_all_features_eager[near_center]")
     warp_paper = next(r[1] for r in rows if r[0] == "warp_all_features_eager[any_point]")
@@ -341,7 +365,9 @@ def main(argv=None):
     record("speedup_vs_torch_near_center", t_authors / warp_authors, "x")
 
     # ---- the floor: bytes that must move per call, at the measured copy bandwidth
-    bytes_moved = 4 * E * (4 * n + cfg.num_voxels + n + 3 * n + D * n) + 4 * E * n * D + 28 * E * (len(SHADOW_BODIES) + 1)
+    bytes_moved = (
+        4 * E * (4 * n + cfg.num_voxels + n + 3 * n + D * n) + 4 * E * n * D + 28 * E * (len(SHADOW_BODIES) + 1)
+    )
     if on_gpu:
         bw = measured_bandwidth(dev)
         floor_ms = bytes_moved / (bw * 1e9) * 1e3
@@ -350,14 +376,14 @@ def main(argv=None):
         print(f"floor: {bytes_moved / 1e6:.1f} MB moved per call at {bw:.0f} GB/s = {floor_ms:.4f} ms")
     print(
         f"summary: all features {warp_best:.4f} ms (graph, cell {best_cell}); eager any_point {warp_paper:.4f} ms; "
-        f"torch any_point {t_paper:.3f} ms ({t_paper / warp_best:.0f}x); authors' definition warp {warp_authors:.4f} ms "
-        f"vs torch {t_authors:.3f} ms ({t_authors / warp_authors:.0f}x)"
+        f"torch any_point {t_paper:.3f} ms ({t_paper / warp_best:.0f}x); "
+        f"authors' definition warp {warp_authors:.4f} ms vs torch {t_authors:.3f} ms ({t_authors / warp_authors:.0f}x)"
     )
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_dexrep.json").write_text(json.dumps(records, indent=1))
-    lines = [f"| stage | median ms | min ms | note |", "|---|---:|---:|---|"]
+    lines = ["| stage | median ms | min ms | note |", "|---|---:|---:|---|"]
     lines += [f"| {name} | {med:.4f} | {mn:.4f} | {note} |" for name, med, mn, note in rows]
     (out / "bench_dexrep.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'bench_dexrep.json'} and {out / 'bench_dexrep.md'}")
