@@ -64,8 +64,9 @@ def surface_kernel(
 ):
     """One thread per (env, keypoint): exact nearest cloud point within ``sigma_max``.
 
-    The search radius starts at ``first_radius`` and doubles up to ``sigma_max``; a round ends the search
-    once its best distance is within its own radius, because every point inside that radius was visited.
+    The search radius starts at ``first_radius`` and doubles up to ``sigma_max`` while nothing is found; a
+    round ends the search once its best distance is within its own radius, because every point inside that
+    radius was visited, and a candidate found beyond the radius sets the next (last) round's radius.
     Keypoints near the surface (the ones that matter) therefore touch only a few cells, and each query
     cube is clipped to the cloud's bounding box.
     """
@@ -98,6 +99,10 @@ def surface_kernel(
                         best = i
             if best_d2 <= r * r or r >= sigma_max:
                 searching = False
+            elif best >= 0:
+                # a candidate beyond r bounds the answer: one more round of (just over) its distance
+                # is the last; the margin keeps float rounding from failing the test above
+                r = wp.min(wp.sqrt(best_d2) * 1.0001, sigma_max)
             else:
                 r = wp.min(2.0 * r, sigma_max)
 

@@ -206,7 +206,7 @@ def main(argv=None):
     ap.add_argument("--feature_dim", type=int, default=64)
     ap.add_argument("--reps", type=int, default=50)
     ap.add_argument("--device", default=None, help="cuda:0 (default when available) or cpu")
-    ap.add_argument("--cell_sizes", default="0.005,0.01,0.02", help="hash-grid cell widths to compare (m)")
+    ap.add_argument("--cell_sizes", default="0.005,0.01,0.02,0.04", help="hash-grid cell widths to compare (m)")
     ap.add_argument("--out", default=os.environ.get("OUT", "."), help="folder for bench_dexrep.json/.md")
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     ap.add_argument("--seed", type=int, default=0)
