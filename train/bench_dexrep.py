@@ -333,6 +333,17 @@ def main(argv=None):
             f"warp_all_features_eager[{mode}]",
             timer(lambda ex=ex: (ex.compute(body_q, obj, ids), ex.gather_local_geo(features)), args.reps),
         )
+        if on_gpu:
+            # where the time goes: Warp's per-kernel GPU activity timing over args.reps eager steps
+            with wp.ScopedTimer("stages", cuda_filter=wp.TIMING_ALL, synchronize=True, print=False) as tm:
+                for _ in range(args.reps):
+                    ex.compute(body_q, obj, ids)
+                    ex.gather_local_geo(features)
+            per_kernel: dict[str, list[float]] = {}
+            for res in tm.timing_results:
+                per_kernel.setdefault(res.name, []).append(res.elapsed)
+            for name, ms in per_kernel.items():
+                add_row(f"stage[{mode}] {name}", ms, "per-kernel GPU time")
     # per-step world-frame clouds: rebuild the grid every step (the camera-cloud path)
     world = dw.WorldClouds(E, P, best_cell, device=dev)
     ex_w = dw.DexRepExtractor(dataclasses.replace(hand, config=cfg), SHADOW_BODIES, world, E)
