@@ -1,0 +1,107 @@
+"""Mesh -> USD object conversion: geometry checks, Newton loading, a drop test, splits and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+import warp as wp
+
+from dexrep_warp.assets import manifest as mf
+from dexrep_warp.assets.objects import convert_object, read_surface_points
+
+
+@pytest.fixture(scope="module")
+def mug(tmp_path_factory):
+    """A non-convex object (a U of three boxes 1 mm apart, so the STL stays watertight), converted once."""
+    d = tmp_path_factory.mktemp("bracket")
+    boxes = []
+    for extents, centre in [
+        ((0.08, 0.02, 0.02), (0, 0, 0)),
+        ((0.02, 0.02, 0.06), (-0.03, 0, 0.041)),
+        ((0.02, 0.02, 0.06), (0.03, 0, 0.041)),
+    ]:
+        b = trimesh.creation.box(extents=extents)
+        b.apply_translation(centre)
+        boxes.append(b)
+    cup = trimesh.util.concatenate(boxes)
+    src = d / "cup.stl"
+    cup.export(src)
+    usd = d / "cup.usdc"
+    report = convert_object(src, usd, mass=0.3, cache_dir=d / "coacd")
+    return cup, report, usd
+
+
+def test_report_and_cloud_on_surface(mug):
+    cup, report, usd = mug
+    assert report.watertight
+    assert report.num_collision_parts > 1, "a U needs several convex parts"
+    # convex parts may overlap and bulge a little; they must cover the U, not its hull (about 2x larger)
+    assert 0.95 <= report.collision_volume_ratio <= 1.3, report.collision_volume_ratio
+    assert report.cloud_max_distance < 1e-4
+    points, normals = read_surface_points(usd)
+    assert points.shape == (2048, 3) and normals.shape == (2048, 3)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
+    # the object frame is the bounding-box centre: the cloud is centred
+    np.testing.assert_allclose(0.5 * (points.min(0) + points.max(0)), 0.0, atol=2e-3)
+    centred = cup.copy()
+    centred.apply_translation(-0.5 * (cup.bounds[0] + cup.bounds[1]))
+    _, dist, _ = trimesh.proximity.closest_point(centred, points.astype(np.float64))
+    assert dist.max() < 1e-4
+
+
+def test_loads_in_newton_and_comes_to_rest(mug):
+    import newton
+
+    _, report, usd = mug
+    builder = newton.ModelBuilder()
+    builder.add_ground_plane()
+    builder.add_usd(str(usd), xform=wp.transform((0.0, 0.0, 0.2), wp.quat_rpy(0.3, 0.2, 0.1)))
+    model = builder.finalize(device="cpu")
+    assert model.body_count == 1
+    assert model.body_mass.numpy()[0] == pytest.approx(0.3, rel=1e-6)
+    colliders = (model.shape_flags.numpy() & int(newton.ShapeFlags.COLLIDE_SHAPES)) != 0
+    assert colliders.sum() == report.num_collision_parts + 1  # + the ground plane
+    # MuJoCo's C backend: a real Newton SolverMuJoCo run without compiling mujoco_warp's kernels on 2 cores
+    solver = newton.solvers.SolverMuJoCo(model, use_mujoco_cpu=True)
+    s0, s1, control = model.state(), model.state(), model.control()
+    for _ in range(480):  # 2 s at 240 Hz
+        s0.clear_forces()
+        solver.step(s0, s1, control, None, 1.0 / 240.0)
+        s0, s1 = s1, s0
+    q, qd = s0.body_q.numpy()[0], s0.body_qd.numpy()[0]
+    assert np.isfinite(q).all() and np.abs(qd).max() < 1e-2, qd
+    assert 0.0 < q[2] < 0.1, "the bracket should rest on the plane"
+
+
+def test_bad_meshes(tmp_path):
+    with pytest.raises(ValueError, match="mesh file not found"):
+        convert_object(tmp_path / "missing.stl", tmp_path / "x.usdc")
+    big = trimesh.creation.box(extents=(40.0, 60.0, 30.0))  # millimetres exported as metres
+    big.export(tmp_path / "big.stl")
+    with pytest.raises(ValueError, match="pass scale=0.001 for millimetres"):
+        convert_object(tmp_path / "big.stl", tmp_path / "big.usdc")
+    (tmp_path / "junk.stl").write_text("solid junk\nendsolid junk\n")
+    with pytest.raises(ValueError, match="junk.stl"):
+        convert_object(tmp_path / "junk.stl", tmp_path / "junk.usdc")
+
+
+def test_splits_follow_the_rule():
+    rng = np.random.default_rng(0)
+    objects = {}
+    for k in range(78):  # YCB-like: 60 families, some with several variants
+        name = f"{k % 60:03d}-{'abcdef'[k // 60]}_thing"
+        objects[name] = {"set": "ycb", "extents": [float(rng.uniform(0.02, 0.22))] * 3}
+    grab = [f"g{k}" for k in range(48)] + ["mug", "coffeemug"]
+    objects |= {n: {"set": "grab", "extents": [0.1] * 3} for n in grab}
+    splits = mf.choose_splits(objects)
+    r = splits["reorient"]
+    assert len(r["train"]) == 25 and len(r["test"]) == 12 and not set(r["train"]) & set(r["test"])
+    assert all(0.04 <= max(objects[n]["extents"]) <= 0.18 for n in r["train"] + r["test"])
+    family = lambda n: n.split("-")[0]  # noqa: E731
+    assert not {family(n) for n in r["train"]} & {family(n) for n in r["test"]}, "test shares a family with train"
+    h = splits["handover"]
+    assert len(h["train"]) == 9 and len(h["test"]) == 8 and not set(h["train"]) & set(h["test"])
+    g = splits["grasp"]
+    assert len(g["train"]) == 40 and len(g["test"]) == 10 and {"mug", "coffeemug"} <= set(g["train"])
+    assert splits == mf.choose_splits(dict(reversed(list(objects.items())))), "splits must not depend on order"
