@@ -1,7 +1,7 @@
 """Object point clouds held once on the device, and per-step clouds rebuilt every step.
 
-Both kinds put every cloud in one ``wp.HashGrid`` built with group ids (cloud ``s`` is group ``s``), so a
-query visits only its own cloud's points even where clouds overlap in space.
+Object clouds get a ``wp.HashGrid`` each by default; per-step clouds share one grid built with group ids
+(cloud ``s`` is group ``s``), so a query visits only its own cloud's points even where clouds overlap.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ class ObjectClouds:
 
     points, normals: one (P_k, 3) array per object type (P_k >= 1 may differ between types). Normals are
     normalised here; a zero normal is rejected.
+    grids: "per_object" (a hash grid per object type) or "grouped" (one grid, a group per type; each
+        query then binary-searches its group inside every cell it visits).
     """
 
     def __init__(
@@ -37,6 +39,7 @@ class ObjectClouds:
         cell_size: float,
         device=None,
         names: Sequence[str] | None = None,
+        grids: str = "per_object",
     ):
         if len(points) == 0:
             raise ValueError("ObjectClouds: points is empty; pass one (P, 3) array per object type")
@@ -84,10 +87,23 @@ class ObjectClouds:
         bounds = [(flat32[s : s + c].min(0), flat32[s : s + c].max(0)) for s, c in zip(starts, counts)]
         self.slot_lower = wp.array(np.stack([b[0] for b in bounds]), dtype=wp.vec3, device=self.device)
         self.slot_upper = wp.array(np.stack([b[1] for b in bounds]), dtype=wp.vec3, device=self.device)
-        self._groups = wp.array(groups, dtype=wp.int32, device=self.device)
-        dim = _grid_dims(len(flat))
-        self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
-        self.grid.build(self.points, self.cell_size, groups=self._groups)
+        if grids not in ("per_object", "grouped"):
+            raise ValueError(f"ObjectClouds: grids={grids!r}; use 'per_object' or 'grouped'")
+        self.grids = []
+        if grids == "grouped":
+            self._groups = wp.array(groups, dtype=wp.int32, device=self.device)
+            dim = _grid_dims(len(flat))
+            self.grids.append(wp.HashGrid(dim, dim, dim, device=self.device))
+            self.grids[0].build(self.points, self.cell_size, groups=self._groups)
+        else:
+            for s, c in zip(starts, counts):
+                dim = _grid_dims(int(c))
+                grid = wp.HashGrid(dim, dim, dim, device=self.device)
+                grid.build(self.points[int(s) : int(s + c)], self.cell_size)
+                self.grids.append(grid)
+        # The kernels treat a single grid as shared and grouped; for one object type its own grid reads the
+        # same way (no groups were built, so the group filter is a no-op and indices start at 0).
+        self.grid_ids = wp.array([g.id for g in self.grids], dtype=wp.uint64, device=self.device)
 
     @property
     def num_points(self) -> int:
@@ -155,6 +171,7 @@ class WorldClouds:
         dim = _grid_dims(total)
         self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
         self.grid.reserve(total, with_groups=True)
+        self.grid_ids = wp.array([self.grid.id], dtype=wp.uint64, device=self.device)
         self.env_slot = wp.array(np.arange(num_envs, dtype=np.int32), dtype=wp.int32, device=self.device)
         self.identity = wp.array(
             np.tile(np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32), (num_envs, 1)),

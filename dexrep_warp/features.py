@@ -143,7 +143,7 @@ class DexRepExtractor:
             K.surface_kernel,
             dim=(self.num_envs, self.num_keypoints),
             inputs=[
-                c.grid.id, c.points, c.normals, c.slot_start, c.slot_lower, c.slot_upper,
+                c.grid_ids, c.points, c.normals, c.slot_start, c.slot_lower, c.slot_upper,
                 env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
                 cfg.sigma_max, cfg.search_radius, 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0,
                 int(cfg.surface_layout == "normals_first"),
@@ -168,7 +168,7 @@ class DexRepExtractor:
                 K.occupancy_near_center_kernel,
                 dim=(self.num_envs, cfg.num_voxels),
                 inputs=[
-                    c.grid.id, c.points, c.slot_lower, c.slot_upper, env_slot, cloud_to_world, body_q,
+                    c.grid_ids, c.points, c.slot_start, c.slot_lower, c.slot_upper, env_slot, cloud_to_world, body_q,
                     self.anchor_body, self.anchor_offset, cfg.voxel_size, cfg.resolution,
                 ],
                 outputs=[self.occupancy],

@@ -3,7 +3,9 @@
 Conventions shared by every kernel:
 
 * A *cloud* is a set of points with unit normals held in one flat buffer; the points of cloud ``s`` are
-  ``points[slot_start[s] : slot_start[s] + slot_count[s]]`` and carry hash-grid group ``s``. For rigid
+  ``points[slot_start[s] : slot_start[s] + slot_count[s]]``. Either every cloud has a hash grid of its own
+  (``grids[s]``, built on its slice, so indices are local) or one grid holds all clouds with group ``s``
+  (``grids`` has one entry, indices are into the flat buffer). For rigid
   objects a cloud is one object type in its own frame (built once); for per-step clouds it is one env's
   cloud in the world frame (rebuilt every step). ``env_slot[e]`` says which cloud env ``e`` looks at and
   ``cloud_to_world[e]`` where that cloud is (the object pose, or identity for world-frame clouds).
@@ -40,9 +42,25 @@ def clipped_query(q: wp.vec3, r: float, lower: wp.vec3, upper: wp.vec3):
     return 0.5 * (lo + hi), half
 
 
+@wp.func
+def cloud_query(grids: wp.array(dtype=wp.uint64), s: int, center: wp.vec3, radius: float):
+    """Hash-grid query of cloud ``s``: its own grid, or its group in the shared grid."""
+    if grids.shape[0] == 1:
+        return wp.hash_grid_query(grids[0], center, radius, s)
+    return wp.hash_grid_query(grids[s], center, radius)
+
+
+@wp.func
+def cloud_index_base(grids: wp.array(dtype=wp.uint64), slot_start: wp.array(dtype=wp.int32), s: int) -> int:
+    """What to add to a query's point index to address the flat buffer."""
+    if grids.shape[0] == 1:
+        return 0
+    return slot_start[s]
+
+
 @wp.kernel
 def surface_kernel(
-    grid: wp.uint64,
+    grids: wp.array(dtype=wp.uint64),
     cloud_points: wp.array(dtype=wp.vec3),
     cloud_normals: wp.array(dtype=wp.vec3),
     slot_start: wp.array(dtype=wp.int32),
@@ -84,14 +102,16 @@ def surface_kernel(
     if vec3_is_finite(q):
         lower = slot_lower[s]
         upper = slot_upper[s]
+        base = cloud_index_base(grids, slot_start, s)
         r = wp.min(first_radius, sigma_max)
         searching = bool(True)
         while searching:
             center, half = clipped_query(q, r, lower, upper)
             if half >= 0.0:
-                query = wp.hash_grid_query(grid, center, half + QUERY_PAD, s)
-                i = int(0)
-                while wp.hash_grid_query_next(query, i):
+                query = cloud_query(grids, s, center, half + QUERY_PAD)
+                k = int(0)
+                while wp.hash_grid_query_next(query, k):
+                    i = base + k
                     d2 = wp.length_sq(cloud_points[i] - q)
                     # smallest index on exact ties: the result does not depend on traversal order
                     if d2 < best_d2 or (d2 == best_d2 and i < best):
@@ -169,8 +189,9 @@ def occupancy_any_point_kernel(
 
 @wp.kernel
 def occupancy_near_center_kernel(
-    grid: wp.uint64,
+    grids: wp.array(dtype=wp.uint64),
     cloud_points: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
     slot_lower: wp.array(dtype=wp.vec3),
     slot_upper: wp.array(dtype=wp.vec3),
     env_slot: wp.array(dtype=wp.int32),
@@ -207,10 +228,11 @@ def occupancy_near_center_kernel(
     if vec3_is_finite(q):
         center, half = clipped_query(q, reach, slot_lower[s], slot_upper[s])
         if half >= 0.0:
-            query = wp.hash_grid_query(grid, center, half + QUERY_PAD, s)
-            i = int(0)
-            while wp.hash_grid_query_next(query, i):
-                if wp.length_sq(cloud_points[i] - q) <= reach * reach:
+            base = cloud_index_base(grids, slot_start, s)
+            query = cloud_query(grids, s, center, half + QUERY_PAD)
+            k = int(0)
+            while wp.hash_grid_query_next(query, k):
+                if wp.length_sq(cloud_points[base + k] - q) <= reach * reach:
                     occupied = 1.0
     occupancy[e, v] = occupied
 

@@ -58,7 +58,7 @@ def random_meshes(rng: np.random.Generator) -> list[trimesh.Trimesh]:
     return meshes
 
 
-def object_clouds(rng, cfg: dw.DexRepConfig, num_points=2048, with_single_point=True) -> dw.ObjectClouds:
+def object_clouds(rng, cfg: dw.DexRepConfig, num_points=2048, with_single_point=True, grids="per_object"):
     """Random object set; the last object is a one-point cloud when ``with_single_point``."""
     meshes = random_meshes(rng)
     pts, nrm = [], []
@@ -69,7 +69,7 @@ def object_clouds(rng, cfg: dw.DexRepConfig, num_points=2048, with_single_point=
     if with_single_point:
         pts.append(rng.normal(size=(1, 3)) * 0.01)
         nrm.append(rng.normal(size=(1, 3)))
-    return dw.ObjectClouds(pts, nrm, cfg.hash_cell_size, device=DEVICE)
+    return dw.ObjectClouds(pts, nrm, cfg.hash_cell_size, device=DEVICE, grids=grids)
 
 
 def random_poses(rng, n: int, scale: float) -> np.ndarray:

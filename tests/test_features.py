@@ -91,10 +91,14 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
                 np.testing.assert_array_equal(lg[e, j], expect, err_msg=f"env {e} keypoint {j} {msg}")
 
 
-@pytest.mark.parametrize("cfg", [PAPER, AUTHORS], ids=["paper", "authors"])
-def test_random_scenes_match_reference(rng, cfg):
+@pytest.mark.parametrize(
+    "cfg, grids",
+    [(PAPER, "per_object"), (AUTHORS, "per_object"), (PAPER, "grouped"), (AUTHORS, "grouped")],
+    ids=["paper", "authors", "paper-grouped", "authors-grouped"],
+)
+def test_random_scenes_match_reference(rng, cfg, grids):
     hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
-    clouds = object_clouds(rng, cfg)
+    clouds = object_clouds(rng, cfg, grids=grids)
     ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, NUM_ENVS)
     obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
     features = rng.normal(size=(clouds.num_points, 64)).astype(np.float32)

@@ -86,7 +86,9 @@ class Pair:
             if model is self.mu:
                 names = [self.usd_name[dof_labels[d]] for d in range(qd0[j], qd0[j + 1])]
             else:
-                body = mujoco.mj_name2id(self.mj, mujoco.mjtObj.mjOBJ_BODY, self.name(model, model.body_label[model.joint_child.numpy()[j]]))
+                body = mujoco.mj_name2id(
+                    self.mj, mujoco.mjtObj.mjOBJ_BODY, self.name(model, model.body_label[model.joint_child.numpy()[j]])
+                )
                 jnts = range(self.mj.body_jntadr[body], self.mj.body_jntadr[body] + self.mj.body_jntnum[body])
                 jnts = sorted(jnts, key=lambda k: self.mj.jnt_type[k] != mujoco.mjtJoint.mjJNT_SLIDE)
                 names = [self.mj.jnt(k).name.replace("-", "_") for k in jnts]

@@ -289,32 +289,31 @@ def main(argv=None):
         return med
 
     results = {}
-    for cell in [float(c) for c in args.cell_sizes.split(",")]:
-        cfg = dataclasses.replace(hand.config, cell_size=cell)
-        h = dataclasses.replace(hand, config=cfg)
-        clouds = dw.ObjectClouds(points, normals, cell, device=dev)
-        ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
+    for grids in ("per_object", "grouped"):
+        for cell in [float(c) for c in args.cell_sizes.split(",")]:
+            cfg = dataclasses.replace(hand.config, cell_size=cell)
+            h = dataclasses.replace(hand, config=cfg)
+            clouds = dw.ObjectClouds(points, normals, cell, device=dev, grids=grids)
+            ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
 
-        def step(ex=ex):
-            ex.compute(body_q, obj, ids)
-            ex.gather_local_geo(features)
+            def step(ex=ex):
+                ex.compute(body_q, obj, ids)
+                ex.gather_local_geo(features)
 
-        step()
-        if on_gpu:
-            with wp.ScopedCapture(device=dev, force_module_load=False) as cap:
-                step()
-            graph = cap.graph
-            # warp's stream is not torch's: run both on torch's current stream for event timing
-            stream = wp.stream_from_torch(torch.cuda.current_stream(dev))
-            results[cell] = add_row(
-                f"warp_all_features_graph_cell{cell}",
-                timer(lambda g=graph, s=stream: wp.capture_launch(g, stream=s), args.reps),
-            )
-        else:
-            results[cell] = add_row(f"warp_all_features_cell{cell}", timer(step, args.reps))
-    best_cell = min(results, key=results.get)
-    print(f"fastest hash-grid cell: {best_cell} m")
-    record("best_cell_size", best_cell, "m")
+            step()
+            name = f"warp_all_features_{grids}_cell{cell}"
+            if on_gpu:
+                with wp.ScopedCapture(device=dev, force_module_load=False) as cap:
+                    step()
+                # warp's stream is not torch's: launch on torch's current stream for event timing
+                stream = wp.stream_from_torch(torch.cuda.current_stream(dev))
+                ms = timer(lambda g=cap.graph, s=stream: wp.capture_launch(g, stream=s), args.reps)
+                results[(grids, cell)] = add_row(name + "_graph", ms)
+            else:
+                results[(grids, cell)] = add_row(name, timer(step, args.reps))
+    best_grids, best_cell = min(results, key=results.get)
+    print(f"fastest: {best_grids} grids, hash-grid cell {best_cell} m")
+    record("best_cell_size", best_cell, "m", grids=best_grids)
 
     # per stage with the best cell (eager launches on torch's stream)
     cfg = dataclasses.replace(hand.config, cell_size=best_cell)
@@ -323,7 +322,7 @@ def main(argv=None):
         stage_ctx.__enter__()
     for mode in ("any_point", "near_center"):
         h = dataclasses.replace(hand, config=dataclasses.replace(cfg, occupancy_mode=mode))
-        clouds = dw.ObjectClouds(points, normals, best_cell, device=dev)
+        clouds = dw.ObjectClouds(points, normals, best_cell, device=dev, grids=best_grids)
         ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
         ex.compute(body_q, obj, ids)
         ex.gather_local_geo(features)
@@ -369,7 +368,7 @@ def main(argv=None):
         timer(lambda: t_ref(body_q, obj, ids, "near_center"), ref_reps),
         "cdist surface and occupancy (authors)",
     )
-    warp_best = results[best_cell]
+    warp_best = results[(best_grids, best_cell)]
     warp_authors = next(r[1] for r in rows if r[0] == "warp_all_features_eager[near_center]")
     warp_paper = next(r[1] for r in rows if r[0] == "warp_all_features_eager[any_point]")
     record("speedup_vs_torch_any_point", t_paper / warp_best, "x")
@@ -386,7 +385,8 @@ def main(argv=None):
         record("memory_floor_all_features", floor_ms, "ms", bytes=bytes_moved)
         print(f"floor: {bytes_moved / 1e6:.1f} MB moved per call at {bw:.0f} GB/s = {floor_ms:.4f} ms")
     print(
-        f"summary: all features {warp_best:.4f} ms (graph, cell {best_cell}); eager any_point {warp_paper:.4f} ms; "
+        f"summary: all features {warp_best:.4f} ms (graph, {best_grids} grids, cell {best_cell}); "
+        f"eager any_point {warp_paper:.4f} ms; "
         f"torch any_point {t_paper:.3f} ms ({t_paper / warp_best:.0f}x); "
         f"authors' definition warp {warp_authors:.4f} ms vs torch {t_authors:.3f} ms ({t_authors / warp_authors:.0f}x)"
     )

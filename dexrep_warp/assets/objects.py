@@ -3,7 +3,8 @@
 
 Layout of one converted object ``<name>.usda``::
 
-    /<name>                 Xform (name made a valid identifier: "012_strawberry" -> "_012_strawberry"), RigidBodyAPI + MassAPI, customData: source, licence, scale, category, ...
+    /<name>                 Xform, RigidBodyAPI + MassAPI, customData: source, licence, scale, category, ...
+                            (the name made a valid identifier: "012_strawberry" -> "_012_strawberry")
     /<name>/visual          Mesh (decimated), no collision
     /<name>/collision/part_k  Mesh per convex part, CollisionAPI + MeshCollisionAPI(convexHull), purpose guide
     /<name>/surface_points  Points with normals (object frame), purpose guide: the DexRep cloud
