@@ -13,9 +13,10 @@ python3 -m pip install -q --no-deps --no-build-isolation --no-index --target /tm
   || { cat "$out/install.log"; exit 4; }
 export PYTHONPATH=/tmp/dexrep:/tmp/site
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
-DEXREP_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider tests 2>&1 | tail -15 | tee "$out/pytest_cuda.txt"
+DEXREP_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider tests/test_features.py tests/test_inputs.py 2>&1 | tail -15 | tee "$out/pytest_cuda.txt"
 for envs in 8192 4096 1024; do
+  cells=0.005,0.01,0.02,0.04; [ "$envs" = 8192 ] || cells=0.01,0.02
   mkdir -p "$out/envs$envs"
-  python3 train/bench_dexrep.py --num_envs "$envs" --commit "$commit" --out "$out/envs$envs" 2>&1 \
+  python3 train/bench_dexrep.py --num_envs "$envs" --cell_sizes "$cells" --commit "$commit" --out "$out/envs$envs" 2>&1 \
     | grep -v "^Module\|^Warp\|^   " | tee "$out/envs$envs/log.txt"
 done

@@ -2,14 +2,17 @@
 
 Everything is authored from the COMPILED MuJoCo model, not the XML: defaults are resolved, mesh scale is
 applied, inertias are computed, and MuJoCo has re-centred each mesh and moved its geom pose to match, so
-``mesh_vert`` at the compiled geom pose is the exact geometry. Stage layout (m, kg, Z up)::
+``mesh_vert`` at the compiled geom pose is the exact geometry. Stage layout (metres, kilograms, Z up)::
 
-    /physicsScene                 gravity, mjc:option:*
-    /<robot>                      defaultPrim
-        /<body>                   flat Xform per body at its qpos0 pose: RigidBodyAPI, MassAPI (+ ArticulationRootAPI
-            /<geom>, /<site>      on a tree root); colliders (CollisionAPI + material), visuals, sites (MjcSiteAPI)
-        /world                    <worldbody>'s own geoms: static colliders
-        /joints, /tendons, /actuators, /materials   Revolute/Prismatic/Spherical/Fixed, MjcTendon, MjcActuator
+    /physicsScene               gravity and mjc:option:* from <option>
+    /<robot>                    the defaultPrim
+        /<body>                 one flat Xform per body at its qpos0 pose: RigidBodyAPI + MassAPI; a tree
+                                root (child of <worldbody>) also gets ArticulationRootAPI
+            /<geom>, /<site>    colliders (CollisionAPI + physics material), visuals, sites (MjcSiteAPI)
+        /world                  <worldbody>'s own geoms: static colliders
+        /joints/<joint>         Revolute / Prismatic / Spherical / Fixed (a free joint is no prim)
+        /tendons, /actuators    MjcTendon (fixed tendons), MjcActuator (MuJoCo's compiled gain/bias form)
+        /materials              one physics material per friction triple
 
 Load with ``SolverMuJoCo.register_custom_attributes(builder)`` and ``builder.add_usd(path, schema_resolvers=
 [SchemaResolverMjc(), SchemaResolverNewton()])``: ``mjc:*`` is only read through ``SchemaResolverMjc``. Prim
@@ -84,9 +87,9 @@ def _compile(mjcf_path) -> mujoco.MjModel:
         raise ValueError(f"mjcf_path: no MJCF file at {path}")
     try:
         return mujoco.MjModel.from_xml_path(str(path))
-    except Exception as err:  # MuJoCo's messages span several lines
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        raise ValueError(f"mjcf_path: MuJoCo cannot compile {path}: {first}") from None
+    except Exception as err:  # MuJoCo's messages span several lines: keep them on one
+        text = " ".join(line.strip() for line in str(err).splitlines() if line.strip()) or type(err).__name__
+        raise ValueError(f"mjcf_path: MuJoCo cannot compile {path}: {text}") from None
 
 
 def _token(enum, value) -> str:
@@ -162,19 +165,17 @@ def _ellipsoid_mesh(radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return verts, faces
 
 
-def _mujoco_collides(m: mujoco.MjModel, g1: int, g2: int, excluded: set[tuple[int, int]]) -> bool:
-    """MuJoCo's own filter for a geom pair (explicit <pair>s aside): weld bodies, filterparent, masks, excludes."""
+def _mujoco_filter(m: mujoco.MjModel, g1: int, g2: int, excluded: set[tuple[int, int]]) -> str | None:
+    """Why MuJoCo never collides two geoms (explicit <pair>s aside), or None when it does."""
     b1, b2 = int(m.geom_bodyid[g1]), int(m.geom_bodyid[g2])
     w1, w2 = int(m.body_weldid[b1]), int(m.body_weldid[b2])
-    if w1 == w2:
-        return False
     filterparent = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
     wp1, wp2 = int(m.body_weldid[m.body_parentid[w1]]), int(m.body_weldid[m.body_parentid[w2]])
-    if filterparent and w1 and w2 and (w1 == wp2 or w2 == wp1):
-        return False
+    if w1 == w2 or (filterparent and w1 and w2 and (w1 == wp2 or w2 == wp1)):
+        return "welded bodies or their parent"
     if not (m.geom_contype[g1] & m.geom_conaffinity[g2] or m.geom_contype[g2] & m.geom_conaffinity[g1]):
-        return False
-    return (min(b1, b2), max(b1, b2)) not in excluded
+        return "contype/conaffinity"
+    return "exclude" if (min(b1, b2), max(b1, b2)) in excluded else None
 
 
 class _Converter:
@@ -197,12 +198,8 @@ class _Converter:
         self.xpos, self.xquat = data.xpos.copy(), data.xquat.copy()
 
     def run(self) -> None:
-        self.scene()
-        self.bodies()
-        self.joints()
-        self.geoms_and_sites()
-        self.filters()
-        self.tendons()
+        for step in (self.scene, self.bodies, self.joints, self.geoms_and_sites, self.filters, self.tendons):
+            step()
         self.actuators()
         self.check()
 
@@ -248,11 +245,19 @@ class _Converter:
         scene.CreateGravityMagnitudeAttr(g)
         p = scene.GetPrim()
         _set(p, "mjc:compiler:angle", "radian")  # mjc:ref / mjc:springref below are in radians
-        for key in ("timestep", "impratio", "iterations", "ls_iterations"):
-            _set(p, f"mjc:option:{key}", getattr(m.opt, key))
+        _set(p, "mjc:option:timestep", m.opt.timestep)
+        # other options only where they differ from MuJoCo's defaults: the compiled model cannot tell an
+        # unset option from a default one, and add_mjcf leaves unset options at Newton's defaults (implicitfast)
+        default = mujoco.MjOption()
+        for key in ("impratio", "iterations", "ls_iterations"):
+            if getattr(m.opt, key) != getattr(default, key):
+                _set(p, f"mjc:option:{key}", getattr(m.opt, key))
         for key, enum in (("cone", mujoco.mjtCone), ("integrator", mujoco.mjtIntegrator), ("solver", mujoco.mjtSolver)):
-            if (key, getattr(m.opt, key)) != ("solver", int(mujoco.mjtSolver.mjSOL_PGS)):  # Newton has no PGS
-                _set(p, f"mjc:option:{key}", _token(enum, getattr(m.opt, key)))
+            value = getattr(m.opt, key)
+            if (key, value) == ("solver", int(mujoco.mjtSolver.mjSOL_PGS)):
+                self.warn("option solver=PGS not converted: Newton's MuJoCo solver has no PGS")
+            elif value != getattr(default, key):
+                _set(p, f"mjc:option:{key}", _token(enum, value))
         stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, self.root).GetPrim())
         for scope in ("joints", "tendons", "actuators", "materials"):
             UsdGeom.Scope.Define(stage, self.root.AppendChild(scope))
@@ -276,7 +281,9 @@ class _Converter:
                 mass.CreateCenterOfMassAttr(_vec3f(m.body_ipos[b]))
                 mass.CreateDiagonalInertiaAttr(_vec3f(m.body_inertia[b]))
                 mass.CreatePrincipalAxesAttr(_quatf(m.body_iquat[b]))
-            elif np.any(colliding & (m.geom_bodyid == b)):
+            if m.body_gravcomp[b] != 0.0:
+                _set(prim, "mjc:gravcomp", float(m.body_gravcomp[b]))
+            if m.body_mass[b] <= 0.0 and np.any(colliding & (m.geom_bodyid == b)):
                 self.warn(f"body {self.label(_BODY, b)}: mass 0 in MJCF; Newton will derive one from its colliders")
             if m.body_mocapid[b] >= 0:
                 self.warn(f"mocap body {self.label(_BODY, b)}: converted as fixed to the world (USD has no mocap)")
@@ -373,6 +380,8 @@ class _Converter:
             _set(prim, "mjc:solreflimit", m.jnt_solref[j])
         if not np.allclose(m.jnt_solimp[j], _DEFAULT_SOLIMP):
             _set(prim, "mjc:solimplimit", m.jnt_solimp[j])
+        if m.jnt_actgravcomp[j]:
+            _set(prim, "mjc:actuatorgravcomp", True)
         if m.jnt_actfrclimited[j]:
             _set(prim, "mjc:actuatorfrclimited", "true")
             _set(prim, "mjc:actuatorfrcrange:min", float(m.jnt_actfrcrange[j, 0]))
@@ -484,13 +493,9 @@ class _Converter:
         _set(prim, "mjc:contype", int(m.geom_contype[g]))
         _set(prim, "mjc:conaffinity", int(m.geom_conaffinity[g]))
         _set(prim, "mjc:margin", float(m.geom_margin[g]))
-        for key, value, default in (
-            ("gap", m.geom_gap[g], 0),
-            ("solmix", m.geom_solmix[g], 1),
-            ("priority", m.geom_priority[g], 0),
-        ):
-            if value != default:
-                _set(prim, f"mjc:{key}", value)
+        for key, default in (("gap", 0.0), ("solmix", 1.0), ("priority", 0)):
+            if getattr(m, f"geom_{key}")[g] != default:
+                _set(prim, f"mjc:{key}", getattr(m, f"geom_{key}")[g])
         if not np.allclose(m.geom_solref[g], _DEFAULT_SOLREF):
             prim.CreateAttribute("mjc:solref", Sdf.ValueTypeNames.Double2).Set(Gf.Vec2d(*m.geom_solref[g].tolist()))
         if not np.allclose(m.geom_solimp[g], _DEFAULT_SOLIMP):
@@ -526,6 +531,8 @@ class _Converter:
         Newton's USD import ignores mjc:contype/conaffinity and filters joint parent/child only, but MuJoCo
         also drops pairs with disjoint masks and pairs across welded bodies: a fingertip body without a joint
         is welded to its distal link, so MuJoCo filters it against the middle link too; Newton would not.
+        A <contact><pair> has no USD form: its two geoms are left unfiltered, so they still collide (with
+        their own contact parameters, not the pair's).
         """
         m = self.m
         excluded = {tuple(sorted((int(s) >> 16, int(s) & 0xFFFF))) for s in m.exclude_signature}
@@ -534,7 +541,8 @@ class _Converter:
                 api = UsdPhysics.FilteredPairsAPI.Apply(self.stage.GetPrimAtPath(self.body_path[b1]))
                 api.CreateFilteredPairsRel().AddTarget(self.body_path[b2])
         self.report.excluded_pairs = len(excluded)
-        geoms, welded = sorted(self.geom_path), 0
+        explicit = {(min(p), max(p)) for p in zip(m.pair_geom1.tolist(), m.pair_geom2.tolist())}
+        geoms, reasons = sorted(self.geom_path), {}
         for i, g1 in enumerate(geoms):
             targets = []
             for g2 in geoms[i + 1 :]:
@@ -542,17 +550,22 @@ class _Converter:
                 pair = (min(b1, b2), max(b1, b2))
                 if b1 == b2 or (pair in excluded and b1 and b2) or pair in self.parent_child:
                     continue  # Newton filters these already
-                if not _mujoco_collides(m, g1, g2, excluded):
+                reason = _mujoco_filter(m, g1, g2, excluded)
+                if reason and (g1, g2) not in explicit:
                     targets.append(self.geom_path[g2])
-                    welded += bool(m.body_weldid[b1] != b1 or m.body_weldid[b2] != b2)
+                    reasons[reason] = reasons.get(reason, 0) + 1
             if targets:
                 prim = self.stage.GetPrimAtPath(self.geom_path[g1])
                 UsdPhysics.FilteredPairsAPI.Apply(prim).CreateFilteredPairsRel().SetTargets(targets)
                 self.report.filtered_pairs += len(targets)
-        if welded:
-            self.warn(f"{welded} collider pairs on welded (jointless) bodies filtered explicitly, as MuJoCo does")
+        if reasons:  # e.g. a jointless fingertip body and the middle link: MuJoCo filters it, Newton would not
+            counts = ", ".join(f"{n} by {why}" for why, n in sorted(reasons.items()))
+            self.warn(f"collider pairs MuJoCo never collides, authored as filtered pairs: {counts}")
         if m.npair:
-            self.warn(f"{m.npair} <contact><pair> entries not converted (Newton's USD import has no form for them)")
+            self.warn(
+                f"{m.npair} <contact><pair> entries: their geoms are left unfiltered so they collide, but with the "
+                "geoms' condim/friction/solref (USD has no per-pair contact parameters)"
+            )
 
     # ---- tendons, actuators ----------------------------------------------------------------------------------
 
