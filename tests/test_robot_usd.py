@@ -377,10 +377,9 @@ def test_features_multi_joint_body_ref_exclude_and_welded_tip(tmp_path, rng):
     )
     pos, rot = _fk_errors(pair, _random_q(pair, rng, 5))
     assert pos < 1e-5 and rot < 1e-5
-    # base-tip is excluded (body pair), torso-rod is parent/child; tip's masks (2/2) never meet masks 1/1
-    collide = np.flatnonzero(pair.mu.shape_flags.numpy() & COLLIDE)
-    filtered = set(pair.mu.shape_collision_filter_pairs)
-    assert all((int(a), int(b)) in filtered for i, a in enumerate(collide) for b in collide[i + 1 :])
+    # torso-rod: parent/child; rod-tip: welded; torso-tip: <exclude> and disjoint masks (2/2 vs 1/1)
+    newton_pairs, mujoco_pairs = _contact_pairs(pair)
+    assert newton_pairs == mujoco_pairs == set()
 
 
 @pytest.mark.parametrize(
@@ -397,7 +396,7 @@ def test_other_hands_convert_load_and_match_fk(package, relative, skip, tmp_path
     pair = Pair(mjcf, tmp_path / "hand.usda")
     collide = [int(np.count_nonzero(m.shape_flags.numpy() & COLLIDE)) for m in (pair.mm, pair.mu)]
     assert collide[0] == collide[1] == pair.report.colliders
-    assert pair.report.actuators == pair.mj.nu and pair.mu.mujoco.actuator_label.__len__() == pair.mj.nu
+    assert pair.report.actuators == pair.mj.nu and len(pair.mu.mujoco.actuator_label) == pair.mj.nu
     _check_actuator_targets(pair)
     _check_options(pair)
     newton_pairs, mujoco_pairs = _contact_pairs(pair)
