@@ -91,7 +91,7 @@ def write_manifest(out_dir: Path, robots: dict, objects: dict) -> Path:
         "format": 1,
         "robots": robots,
         "objects": objects,
-        "splits": choose_splits(objects),
+        "splits": choose_splits(objects) if objects else {},
         "split_rules": SPLIT_RULES,
     }
     path = Path(out_dir) / MANIFEST_NAME
