@@ -20,8 +20,8 @@ FAMILY_CAP = 3  # at most this many variants of one YCB family (e.g. the ten 065
 SPLIT_RULES = {
     "reorient": (
         "YCB objects a Shadow hand can hold: max extent 0.04-0.18 m; at most 3 variants per YCB family (numeric "
-        "prefix, first by name); families shuffled (seed 0) and dealt whole to test until it holds 12, then to "
-        "train until 25, so no test object shares a family with a train object"
+        "prefix, first by name); families shuffled (seed 0) and dealt whole to test until it holds 12, then "
+        "the other families to train until it holds 25, so no test object shares a family with a train object"
     ),
     "handover": "as reorient with max extent 0.05-0.20 m, seed 1 -> 9 train, 8 test",
     "grasp": (
@@ -42,13 +42,14 @@ def _family_split(names: list[str], n_train: int, n_test: int, seed: int, task: 
         if len(members) < FAMILY_CAP:
             members.append(n)
     keys = sorted(families)
+    order = [keys[i] for i in np.random.default_rng(seed).permutation(len(keys))]
     test, train = [], []
-    for i in np.random.default_rng(seed).permutation(len(keys)):
-        members = families[keys[i]]
-        if len(test) + len(members) <= n_test:
-            test += members
-        elif len(train) + len(members) <= n_train:
-            train += members
+    for key in order:  # whole families to test until it is full
+        if len(test) + len(families[key]) <= n_test:
+            test += families[key]
+    for key in order:  # then train from the other families, the last one possibly in part
+        if not set(families[key]) & set(test):
+            train += families[key][: n_train - len(train)]
     if len(test) != n_test or len(train) != n_train:
         raise ValueError(
             f"{task}: could only deal {len(train)} train / {len(test)} test objects, need {n_train} / {n_test}"
