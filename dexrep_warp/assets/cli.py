@@ -145,8 +145,8 @@ def write_attribution(out: Path, robots: dict, objects: dict) -> None:
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="dexrep-usd", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("robot", help="convert one MJCF robot")
-    r.add_argument("mjcf")
+    r = sub.add_parser("robot", help="convert one MJCF or URDF robot (MuJoCo compiles both)")
+    r.add_argument("mjcf", help="MJCF (.xml) or URDF (.urdf) file")
     r.add_argument("out")
     o = sub.add_parser("object", help="convert one mesh (STL/OBJ) into a rigid object")
     o.add_argument("mesh")
