@@ -23,7 +23,7 @@ class DexRepConfig:
         (per keypoint [d, nx, ny, nz], the order of the paper's equation).
     occupancy_mode: "any_point" (paper: a voxel is 1 when any cloud point lies in it) or "near_center"
         (authors' code: 1 when a cloud point lies within voxel_size / 2 of the voxel centre).
-    cell_size: Hash-grid cell width; None picks voxel_size, which the benchmark found fastest.
+    cell_size: Hash-grid cell width; None picks voxel_size (train/bench_dexrep.py sweeps it; not yet tuned on a GPU).
     first_search_radius: First radius of the nearest-point search (it doubles up to sigma_max); None picks
         the cell size.
     """
