@@ -28,7 +28,9 @@ def mug(tmp_path_factory):
     src = d / "cup.stl"
     cup.export(src)
     usd = d / "cup.usdc"
-    report = convert_object(src, usd, mass=0.3, cache_dir=d / "coacd")
+    # a light CoACD search: the default one takes minutes on this shape on 2 cores
+    fast = {"mcts_iterations": 50, "mcts_max_depth": 2}
+    report = convert_object(src, usd, mass=0.3, cache_dir=d / "coacd", coacd_options=fast)
     return cup, report, usd
 
 

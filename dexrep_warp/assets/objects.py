@@ -123,11 +123,13 @@ def convert_object(
     visual_faces: int = 2000,
     parts: list[trimesh.Trimesh] | None = None,
     cache_dir: str | os.PathLike | None = None,
+    coacd_options: dict | None = None,
 ) -> ObjectReport:
     """Convert one mesh into a Newton-ready rigid-object USD.
 
     mass: total mass in kg (the paper uses 0.5 kg for grasping); None uses ``density`` (kg/m^3).
-    parts: convex collision parts in the mesh's frame (e.g. shipped with the source); None runs CoACD.
+    parts: convex collision parts in the mesh's frame (e.g. shipped with the source); None runs CoACD with
+        COACD_DEFAULTS updated by ``coacd_options`` (its run time varies a lot from mesh to mesh).
     """
     from pxr import Gf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
@@ -136,7 +138,7 @@ def convert_object(
     offset = -0.5 * (mesh.bounds[0] + mesh.bounds[1])
     mesh.apply_translation(offset)
     if parts is None:
-        parts = convex_parts(mesh, Path(cache_dir) if cache_dir else None)
+        parts = convex_parts(mesh, Path(cache_dir) if cache_dir else None, **(coacd_options or {}))
     else:
         parts = [p.copy() for p in parts]
         for p in parts:
