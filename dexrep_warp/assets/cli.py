@@ -20,7 +20,7 @@ from dexrep_warp.assets import manifest as mf
 from dexrep_warp.assets import sources
 from dexrep_warp.assets.objects import convert_object, load_mesh
 
-CONVERTER_VERSION = 1  # bump when the output of a converter changes: build-all then redoes everything
+CONVERTER_VERSION = 2  # bump when the output of a converter changes: build-all then redoes everything
 GRASP_MASS_KG = 0.5  # the paper's grasping objects
 YCB_DENSITY = 500.0  # kg/m^3 for in-hand objects (a 7 cm cube weighs 0.17 kg)
 

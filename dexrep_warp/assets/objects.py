@@ -7,7 +7,7 @@ Layout of one converted object ``<name>.usda``::
                             (the name made a valid identifier: "012_strawberry" -> "_012_strawberry")
     /<name>/visual          Mesh (decimated), no collision
     /<name>/collision/part_k  Mesh per convex part, CollisionAPI + MeshCollisionAPI(convexHull), purpose guide
-    /<name>/surface_points  Points with normals (object frame), purpose guide: the DexRep cloud
+    /<name>/surface_points  Points with a vertex "normals" primvar (object frame), purpose guide: the DexRep cloud
     /<name>/physics_material  UsdShade.Material with PhysicsMaterialAPI
 
 The object frame is the source mesh's frame shifted so that the bounding-box centre is the origin (YCB
@@ -131,7 +131,7 @@ def convert_object(
     parts: convex collision parts in the mesh's frame (e.g. shipped with the source); None runs CoACD with
         COACD_DEFAULTS updated by ``coacd_options`` (its run time varies a lot from mesh to mesh).
     """
-    from pxr import Gf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+    from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
     mesh = load_mesh(mesh_path, scale)
     name = name or Path(mesh_path).stem
@@ -209,8 +209,10 @@ def convert_object(
         UsdShade.MaterialBindingAPI.Apply(g.GetPrim()).Bind(material, UsdShade.Tokens.weakerThanDescendants, "physics")
     cloud = UsdGeom.Points.Define(stage, f"/{prim_name}/surface_points")
     cloud.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
-    cloud.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)))
-    cloud.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    normals_pv = UsdGeom.PrimvarsAPI(cloud).CreatePrimvar(
+        "normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.vertex
+    )
+    normals_pv.Set(Vt.Vec3fArray.FromNumpy(normals.astype(np.float32)))
     cloud.CreateWidthsAttr(Vt.FloatArray([0.002]))
     cloud.CreatePurposeAttr(UsdGeom.Tokens.guide)
 
@@ -244,6 +246,5 @@ def read_surface_points(usd_path: str | os.PathLike) -> tuple[np.ndarray, np.nda
     pts = UsdGeom.Points(stage.GetPrimAtPath(prim.GetPath().AppendChild("surface_points")))
     if not pts:
         raise ValueError(f"{usd_path} has no surface_points prim; it was not made by dexrep_warp.assets.objects")
-    return np.asarray(pts.GetPointsAttr().Get(), dtype=np.float64), np.asarray(
-        pts.GetNormalsAttr().Get(), dtype=np.float64
-    )
+    normals = UsdGeom.PrimvarsAPI(pts).GetPrimvar("normals").Get()
+    return np.asarray(pts.GetPointsAttr().Get(), dtype=np.float64), np.asarray(normals, dtype=np.float64)
