@@ -29,15 +29,9 @@ from scipy.spatial.transform import Rotation
 
 import dexrep_warp as dw
 
-SHADOW_BODIES = [
-    "robot0:palm",
-    *[f"robot0:{f}{p}" for f in ("ff", "mf", "rf", "lf", "th") for p in ("distal", "middle")],
-    "robot0:ffproximal",
-    "robot0:mfproximal",
-    "robot0:rfproximal",
-    "robot0:lfmetacarpal",
-    "robot0:thproximal",
-]
+# the bodies of a Shadow model that DexRep reads (plus the palm), named as in the OpenAI MJCF
+_LINKS = dict.fromkeys([k.link for k in dw.SHADOW_HAND.keypoints] + [dw.SHADOW_HAND.anchor.link])
+SHADOW_BODIES = ["robot0:palm"] + [f"robot0:{link}" for link in _LINKS]
 
 
 # ----------------------------------------------------------------------------------------------- scene
