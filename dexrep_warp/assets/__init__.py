@@ -1,0 +1,1 @@
+"""Asset conversion (dexrep-usd): MJCF/URDF robots and meshes to Newton-ready USD, and the shipped assets_usd/."""

@@ -104,7 +104,7 @@ def build_robots(out: Path, previous: dict, force: bool) -> dict:
             "licence": src.licence,
             "note": src.note,
             "digest": digest,
-            "report": {k: v for k, v in report.__dict__.items() if not k.startswith("_")},
+            "report": {k: v for k, v in report.__dict__.items() if k != "usd_path"},  # no machine paths
         }
     _progress(len(items), len(items), "robots done", t0)
     return entries
