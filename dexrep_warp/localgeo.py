@@ -1,0 +1,151 @@
+"""Local-Geo: the PointNet encoder whose per-point features (after the feature transform) DexRep gathers.
+
+Architecture as in the paper and the authors' code (REFERENCE.md section 1): an input T-Net (3 -> 64 -> 128
+-> 1024, FC 512 -> 256 -> 9), a shared 3 -> 64 conv with BatchNorm and ReLU, a 64 x 64 feature T-Net, then
+the global branch (64 -> 128 -> 1024, max-pool). Pre-training adds a reconstruction head and a class head,
+trained with 2 CE + 0.1 Chamfer + 100 EMD. The encoder input is the cloud centred at its centroid and
+scaled to unit max radius (:func:`normalize_cloud`).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+FEATURE_DIM = 64
+
+
+def _check_cloud(points: torch.Tensor, what: str) -> None:
+    if not isinstance(points, torch.Tensor) or points.ndim != 3 or points.shape[-1] != 3:
+        shape = tuple(points.shape) if isinstance(points, torch.Tensor) else type(points).__name__
+        raise ValueError(f"{what}: need a (B, N, 3) float tensor, got {shape}")
+    if points.shape[1] < 2:
+        raise ValueError(f"{what}: need at least 2 points per cloud, got {points.shape[1]}")
+    if not torch.isfinite(points).all():
+        raise ValueError(f"{what}: the cloud has non-finite coordinates")
+
+
+def normalize_cloud(points: torch.Tensor) -> torch.Tensor:
+    """Centre each (B, N, 3) cloud at its centroid and scale it to unit max radius (the encoder's input)."""
+    centred = points - points.mean(dim=1, keepdim=True)
+    radius = centred.norm(dim=-1).amax(dim=1).clamp_min(1e-9)
+    return centred / radius[:, None, None]
+
+
+class TNet(nn.Module):
+    """Predicts a k x k transform from a (B, k, N) point set; initialised at the identity."""
+
+    def __init__(self, k: int):
+        super().__init__()
+        self.k = k
+        self.conv = nn.Sequential(
+            nn.Conv1d(k, 64, 1), nn.BatchNorm1d(64), nn.ReLU(),
+            nn.Conv1d(64, 128, 1), nn.BatchNorm1d(128), nn.ReLU(),
+            nn.Conv1d(128, 1024, 1), nn.BatchNorm1d(1024), nn.ReLU(),
+        )  # fmt: skip
+        self.fc = nn.Sequential(
+            nn.Linear(1024, 512), nn.BatchNorm1d(512), nn.ReLU(),
+            nn.Linear(512, 256), nn.BatchNorm1d(256), nn.ReLU(),
+            nn.Linear(256, k * k),
+        )  # fmt: skip
+        nn.init.zeros_(self.fc[-1].weight)
+        nn.init.zeros_(self.fc[-1].bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        g = self.conv(x).amax(dim=2)
+        eye = torch.eye(self.k, device=x.device, dtype=x.dtype)
+        return self.fc(g).view(-1, self.k, self.k) + eye
+
+
+class PointNetEncoder(nn.Module):
+    """(B, N, 3) normalised clouds -> per-point features (B, N, 64) and a global feature (B, 1024)."""
+
+    def __init__(self):
+        super().__init__()
+        self.input_tnet = TNet(3)
+        self.conv1 = nn.Sequential(nn.Conv1d(3, 64, 1), nn.BatchNorm1d(64), nn.ReLU())
+        self.feature_tnet = TNet(64)
+        self.conv2 = nn.Sequential(
+            nn.Conv1d(64, 128, 1), nn.BatchNorm1d(128), nn.ReLU(),
+            nn.Conv1d(128, 1024, 1), nn.BatchNorm1d(1024),
+        )  # fmt: skip
+
+    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Returns (per-point features (B, N, 64), global feature (B, 1024), feature transform (B, 64, 64))."""
+        _check_cloud(points, "PointNetEncoder input")
+        x = points.transpose(1, 2)
+        x = torch.bmm(self.input_tnet(x), x)
+        x = self.conv1(x)
+        t_feat = self.feature_tnet(x)
+        per_point = torch.bmm(t_feat, x)  # after the feature transform: what DexRep gathers
+        global_feature = self.conv2(per_point).amax(dim=2)
+        return per_point.transpose(1, 2), global_feature, t_feat
+
+    @torch.no_grad()
+    def point_features(self, points: torch.Tensor, normalize: bool = True) -> torch.Tensor:
+        """Per-point Local-Geo features (B, N, 64) of raw clouds, in eval mode's statistics."""
+        return self(normalize_cloud(points) if normalize else points)[0]
+
+
+class PointNetAutoencoder(nn.Module):
+    """Pre-training model: the encoder, a reconstruction head (global -> N x 3) and a class head."""
+
+    def __init__(self, num_points: int, num_classes: int):
+        super().__init__()
+        self.num_points = num_points
+        self.encoder = PointNetEncoder()
+        self.decoder = nn.Sequential(
+            nn.Linear(1024, 1024), nn.ReLU(), nn.Linear(1024, 1024), nn.ReLU(), nn.Linear(1024, num_points * 3)
+        )
+        self.classifier = nn.Sequential(
+            nn.Linear(1024, 512), nn.BatchNorm1d(512), nn.ReLU(), nn.Dropout(0.3), nn.Linear(512, num_classes)
+        )
+
+    def forward(self, points: torch.Tensor):
+        _, g, t_feat = self.encoder(points)
+        return self.decoder(g).view(-1, self.num_points, 3), self.classifier(g), t_feat
+
+
+def chamfer_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Mean nearest-neighbour distance both ways between (B, N, 3) and (B, M, 3) clouds, per batch item."""
+    d = torch.cdist(a, b)
+    return d.min(dim=2).values.mean(dim=1) + d.min(dim=1).values.mean(dim=1)
+
+
+def emd_sinkhorn(a: torch.Tensor, b: torch.Tensor, epsilon: float = 3e-3, iterations: int = 200) -> torch.Tensor:
+    """Earth mover's distance between equal-size (B, N, 3) clouds: mean matched distance.
+
+    Entropic optimal transport (log-domain Sinkhorn) with uniform weights approximates the exact one-to-one
+    assignment; ``tests/test_localgeo.py`` measures its error against scipy's exact assignment.
+    """
+    if a.shape != b.shape:
+        raise ValueError(f"emd_sinkhorn: clouds must have the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
+    cost = torch.cdist(a, b)
+    n = a.shape[1]
+    log_w = torch.full((a.shape[0], n), -torch.log(torch.tensor(float(n))), device=a.device, dtype=a.dtype)
+    f = torch.zeros_like(log_w)
+    g = torch.zeros_like(log_w)
+    for _ in range(iterations):
+        f = -epsilon * torch.logsumexp((g[:, None, :] - cost) / epsilon + log_w[:, None, :], dim=2)
+        g = -epsilon * torch.logsumexp((f[:, :, None] - cost) / epsilon + log_w[:, :, None], dim=1)
+    plan = torch.exp((f[:, :, None] + g[:, None, :] - cost) / epsilon + log_w[:, :, None] + log_w[:, None, :])
+    return (plan * cost).sum(dim=(1, 2))
+
+
+def feature_transform_regularizer(t: torch.Tensor) -> torch.Tensor:
+    """PointNet's ||I - T T^T||^2 that keeps the 64 x 64 feature transform close to orthogonal."""
+    eye = torch.eye(t.shape[1], device=t.device, dtype=t.dtype)
+    return ((torch.bmm(t, t.transpose(1, 2)) - eye) ** 2).sum(dim=(1, 2)).mean()
+
+
+def pretraining_loss(model: PointNetAutoencoder, points: torch.Tensor, labels: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The paper's 2 CE + 0.1 Chamfer + 100 EMD (plus PointNet's small transform regulariser)."""
+    recon, logits, t_feat = model(points)
+    parts = {
+        "ce": nn.functional.cross_entropy(logits, labels),
+        "chamfer": chamfer_distance(recon, points).mean(),
+        "emd": emd_sinkhorn(recon, points).mean(),
+        "reg": feature_transform_regularizer(t_feat),
+    }
+    parts["total"] = 2.0 * parts["ce"] + 0.1 * parts["chamfer"] + 100.0 * parts["emd"] + 1e-3 * parts["reg"]
+    return parts

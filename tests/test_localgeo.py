@@ -1,0 +1,97 @@
+"""The Local-Geo PointNet: shapes, determinism, permutation symmetry, losses against scipy, bad input."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
+
+from dexrep_warp import localgeo as lg
+
+
+@pytest.fixture(scope="module")
+def encoder():
+    torch.manual_seed(0)
+    enc = lg.PointNetEncoder()
+    # a few training-mode passes so BatchNorm holds non-trivial running statistics
+    with torch.no_grad():
+        for _ in range(3):
+            enc(lg.normalize_cloud(torch.randn(4, 128, 3)))
+    return enc.eval()
+
+
+def test_shapes_and_determinism(encoder, rng):
+    pts = torch.tensor(rng.normal(size=(3, 256, 3)), dtype=torch.float32)
+    per_point, global_feature, t_feat = encoder(lg.normalize_cloud(pts))
+    assert per_point.shape == (3, 256, lg.FEATURE_DIM) and global_feature.shape == (3, 1024)
+    assert t_feat.shape == (3, 64, 64)
+    again = encoder.point_features(pts)
+    torch.testing.assert_close(per_point, again, rtol=0, atol=0)
+
+
+def test_permutation_symmetry(encoder, rng):
+    pts = lg.normalize_cloud(torch.tensor(rng.normal(size=(2, 200, 3)), dtype=torch.float32))
+    perm = torch.tensor(rng.permutation(200))
+    per_point, g, _ = encoder(pts)
+    per_point_p, g_p, _ = encoder(pts[:, perm])
+    torch.testing.assert_close(g_p, g, rtol=1e-5, atol=1e-5)  # invariant
+    torch.testing.assert_close(per_point_p, per_point[:, perm], rtol=1e-5, atol=1e-5)  # equivariant
+
+
+def test_normalize_cloud(rng):
+    pts = torch.tensor(rng.normal(size=(2, 50, 3)) * 3 + 7, dtype=torch.float32)
+    out = lg.normalize_cloud(pts)
+    torch.testing.assert_close(out.mean(dim=1), torch.zeros(2, 3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.norm(dim=-1).amax(dim=1), torch.ones(2), atol=1e-5, rtol=0)
+
+
+def test_chamfer_matches_scipy(rng):
+    a, b = rng.normal(size=(2, 40, 3)), rng.normal(size=(2, 55, 3))
+    got = lg.chamfer_distance(torch.tensor(a), torch.tensor(b)).numpy()
+    for k in range(2):
+        expect = cKDTree(b[k]).query(a[k])[0].mean() + cKDTree(a[k]).query(b[k])[0].mean()
+        assert got[k] == pytest.approx(expect, rel=1e-9)
+
+
+def test_sinkhorn_emd_against_exact_assignment(rng):
+    """The entropic EMD's error against scipy's exact one-to-one matching, on small clouds."""
+    errors = []
+    for _ in range(5):
+        a = lg.normalize_cloud(torch.tensor(rng.normal(size=(1, 64, 3))))
+        b = lg.normalize_cloud(torch.tensor(rng.normal(size=(1, 64, 3)) * [1.0, 0.5, 0.2]))
+        cost = cdist(a[0].numpy(), b[0].numpy())
+        rows, cols = linear_sum_assignment(cost)
+        exact = cost[rows, cols].mean()
+        approx = lg.emd_sinkhorn(a, b).item()
+        errors.append(abs(approx - exact) / exact)
+    # measured over fresh seeds: 0.1-1.2 % with the defaults (epsilon 3e-3 on unit-radius clouds, 200 iterations)
+    assert max(errors) < 0.02, errors
+    same = lg.normalize_cloud(torch.tensor(rng.normal(size=(1, 64, 3))))
+    assert lg.emd_sinkhorn(same, same).item() < 0.02
+
+
+def test_pretraining_loss_backpropagates(rng):
+    torch.manual_seed(0)
+    model = lg.PointNetAutoencoder(num_points=64, num_classes=5)
+    pts = lg.normalize_cloud(torch.tensor(rng.normal(size=(4, 64, 3)), dtype=torch.float32))
+    parts = lg.pretraining_loss(model, pts, torch.tensor([0, 1, 2, 3]))
+    assert set(parts) == {"ce", "chamfer", "emd", "reg", "total"}
+    assert torch.isfinite(parts["total"])
+    parts["total"].backward()
+    assert model.encoder.conv1[0].weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize(
+    "points, match",
+    [
+        (torch.zeros(2, 10, 2), r"need a \(B, N, 3\)"),
+        (torch.zeros(10, 3), r"need a \(B, N, 3\)"),
+        (torch.zeros(1, 1, 3), "at least 2 points"),
+        (torch.full((1, 10, 3), float("nan")), "non-finite"),
+    ],
+)
+def test_bad_input(encoder, points, match):
+    with pytest.raises(ValueError, match=match):
+        encoder(points)
