@@ -149,3 +149,38 @@ def pretraining_loss(model: PointNetAutoencoder, points: torch.Tensor, labels: t
     }
     parts["total"] = 2.0 * parts["ce"] + 0.1 * parts["chamfer"] + 100.0 * parts["emd"] + 1e-3 * parts["reg"]
     return parts
+
+
+WEIGHTS_FORMAT = 1
+
+
+def save_encoder(path, encoder: PointNetEncoder, meta: dict | None = None) -> None:
+    """Write the encoder's weights with a format version and what it was trained on (``meta``)."""
+    torch.save({"format": WEIGHTS_FORMAT, "state_dict": encoder.state_dict(), "meta": dict(meta or {})}, path)
+
+
+def load_encoder(path, device="cpu") -> tuple[PointNetEncoder, dict]:
+    """The encoder (eval mode) and its metadata; a one-line ValueError for a missing or mismatched file."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(
+            f"Local-Geo weights not found: {path}; run train/pretrain_localgeo.py or pass the shipped file"
+        )
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"cannot read Local-Geo weights {path}: {str(exc).splitlines()[0]}") from None
+    if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT:
+        got = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise ValueError(f"{path}: Local-Geo weights format {got!r}, this dexrep_warp reads {WEIGHTS_FORMAT}")
+    encoder = PointNetEncoder().to(device)
+    expected = encoder.state_dict()
+    state = blob["state_dict"]
+    bad = [k for k in expected if k not in state or tuple(state[k].shape) != tuple(expected[k].shape)]
+    bad += sorted(set(state) - set(expected))
+    if bad:
+        raise ValueError(f"{path}: weights do not fit PointNetEncoder (first mismatch: {bad[0]})")
+    encoder.load_state_dict(state)
+    return encoder.eval(), blob.get("meta", {})

@@ -95,3 +95,25 @@ def test_pretraining_loss_backpropagates(rng):
 def test_bad_input(encoder, points, match):
     with pytest.raises(ValueError, match=match):
         encoder(points)
+
+
+def test_weights_round_trip_and_errors(encoder, tmp_path):
+    path = tmp_path / "enc.pt"
+    lg.save_encoder(path, encoder, {"shapes": "test"})
+    loaded, meta = lg.load_encoder(path)
+    pts = lg.normalize_cloud(torch.randn(2, 64, 3))
+    torch.testing.assert_close(loaded(pts)[0], encoder(pts)[0], rtol=0, atol=0)
+    assert meta == {"shapes": "test"}
+    with pytest.raises(ValueError, match="weights not found"):
+        lg.load_encoder(tmp_path / "missing.pt")
+    torch.save({"format": 99, "state_dict": {}}, tmp_path / "future.pt")
+    with pytest.raises(ValueError, match="format 99"):
+        lg.load_encoder(tmp_path / "future.pt")
+    state = encoder.state_dict()
+    state["conv1.0.weight"] = torch.zeros(32, 3, 1)
+    torch.save({"format": lg.WEIGHTS_FORMAT, "state_dict": state}, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="first mismatch: conv1.0.weight"):
+        lg.load_encoder(tmp_path / "bad.pt")
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="cannot read Local-Geo weights"):
+        lg.load_encoder(tmp_path / "junk.pt")
