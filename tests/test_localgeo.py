@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from scipy.optimize import linear_sum_assignment
@@ -117,3 +118,25 @@ def test_weights_round_trip_and_errors(encoder, tmp_path):
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     with pytest.raises(ValueError, match="cannot read Local-Geo weights"):
         lg.load_encoder(tmp_path / "junk.pt")
+
+
+def test_pretraining_script_resumes_and_writes_weights(tmp_path):
+    """Two short calls of train/pretrain_localgeo.py: the second resumes; no test-split object is used."""
+    import importlib.util
+    from pathlib import Path
+
+    from dexrep_warp.assets import manifest as mf
+
+    path = Path(__file__).resolve().parents[1] / "train" / "pretrain_localgeo.py"
+    spec = importlib.util.spec_from_file_location("pretrain_localgeo", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    args = ["--out", str(tmp_path), "--num_points", "32", "--per_family", "2", "--batch", "4", "--device", "cpu"]
+    script.main([*args, "--steps", "2"])
+    script.main([*args, "--steps", "3"])
+    enc, meta = lg.load_encoder(tmp_path / "encoder.pt")
+    assert meta["step"] == 3 and np.isfinite(meta["heldout_chamfer"])
+    splits = mf.load_manifest()["splits"]
+    evaluation = {n for task in splits.values() for k, v in task.items() if k != "train" for n in v}
+    assert meta["used"]["object_train"] and not set(meta["used"]["object_train"]) & evaluation
+    assert enc.point_features(torch.randn(1, 32, 3)).shape == (1, 32, lg.FEATURE_DIM)
