@@ -184,3 +184,60 @@ def load_encoder(path, device="cpu") -> tuple[PointNetEncoder, dict]:
         raise ValueError(f"{path}: weights do not fit PointNetEncoder (first mismatch: {bad[0]})")
     encoder.load_state_dict(state)
     return encoder.eval(), blob.get("meta", {})
+
+
+def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate v (..., 3) by xyzw quaternions q (..., 4), broadcasting."""
+    u, w = q[..., :3], q[..., 3:4]
+    t = 2.0 * torch.cross(u, v, dim=-1)
+    return v + w * t + torch.cross(u, t, dim=-1)
+
+
+class LocalGeoFeatures:
+    """Per-point Local-Geo features for :meth:`DexRepExtractor.gather_local_geo`, in one of two modes.
+
+    "cached": the encoder runs once per object type on its cloud in the object frame; every step reuses the
+        rows (one per cloud point, in ObjectClouds order). Rotation-invariant in the object frame.
+    "per_step": the authors' way -- every step, each env's cloud is rotated to the world frame, centred,
+        scaled and encoded, so the features change with the object's rotation. Needs equal point counts.
+
+    ``chunk`` envs are encoded at a time (the T-Nets hold 1024 channels per point); ``dtype=torch.bfloat16``
+    runs the encoder under autocast.
+    """
+
+    def __init__(self, encoder: PointNetEncoder, clouds, mode: str = "cached", chunk: int = 256, dtype=None):
+        import warp as wp
+
+        if mode not in ("cached", "per_step"):
+            raise ValueError(f"LocalGeoFeatures: mode={mode!r}; use 'cached' or 'per_step'")
+        self.encoder = encoder.eval()
+        self.mode, self.chunk, self.dtype = mode, chunk, dtype
+        device = wp.device_to_torch(clouds.device)
+        points = wp.to_torch(clouds.points).to(device)
+        self._counts = [int(c) for c in clouds.counts_host]
+        self._starts = [int(s) for s in clouds.starts_host]
+        if mode == "cached":
+            rows = [self._encode(points[s : s + c][None])[0] for s, c in zip(self._starts, self._counts)]
+            self.table = torch.cat(rows).contiguous()
+        else:
+            if len(set(self._counts)) != 1:
+                raise ValueError("LocalGeoFeatures(per_step): every object needs the same number of cloud points")
+            self.clouds = points.view(len(self._counts), self._counts[0], 3)
+
+    @torch.no_grad()
+    def _encode(self, clouds: torch.Tensor) -> torch.Tensor:
+        out = []
+        for k in range(0, clouds.shape[0], self.chunk):
+            x = normalize_cloud(clouds[k : k + self.chunk])
+            with torch.autocast(x.device.type, dtype=self.dtype, enabled=self.dtype is not None):
+                out.append(self.encoder(x)[0].float())
+        return torch.cat(out)
+
+    def __call__(self, object_pose: torch.Tensor | None = None, object_id: torch.Tensor | None = None) -> torch.Tensor:
+        """(points, 64) in cached mode; (E, P, 64) in per-step mode from (E, 7) poses and (E,) ids."""
+        if self.mode == "cached":
+            return self.table
+        if object_pose is None or object_id is None:
+            raise ValueError("LocalGeoFeatures(per_step): pass object_pose (E, 7) and object_id (E,)")
+        world = _quat_rotate(object_pose[:, None, 3:7], self.clouds[object_id.long()])
+        return self._encode(world)

@@ -140,3 +140,37 @@ def test_pretraining_script_resumes_and_writes_weights(tmp_path):
     evaluation = {n for task in splits.values() for k, v in task.items() if k != "train" for n in v}
     assert meta["used"]["object_train"] and not set(meta["used"]["object_train"]) & evaluation
     assert enc.point_features(torch.randn(1, 32, 3)).shape == (1, 32, lg.FEATURE_DIM)
+
+
+def test_cached_and_per_step_modes_feed_the_gather(encoder, rng):
+    """Identity rotations: per-step features equal the cached ones (centring removes translation)."""
+    import warp as wp
+    from conftest import DEVICE
+
+    import dexrep_warp as dw
+
+    pts = [rng.normal(size=(64, 3)) * 0.03 for _ in range(3)]
+    clouds = dw.ObjectClouds(pts, [rng.normal(size=(64, 3)) for _ in range(3)], 0.01, device=DEVICE)
+    cached = lg.LocalGeoFeatures(encoder, clouds, "cached")
+    per_step = lg.LocalGeoFeatures(encoder, clouds, "per_step", chunk=2)
+    assert cached().shape == (clouds.num_points, lg.FEATURE_DIM)
+    ids = torch.tensor([2, 0, 1, 2])
+    pose = torch.zeros(4, 7)
+    pose[:, :3] = torch.randn(4, 3)
+    pose[:, 6] = 1.0
+    torch.testing.assert_close(per_step(pose, ids), cached().view(3, 64, -1)[ids], rtol=1e-4, atol=1e-4)
+    # both layouts feed the extractor's gather and give the same f_l here
+    hand = dw.HandSpec(
+        "probe", (dw.Keypoint("probe", (0.01, 0, 0)), dw.Keypoint("probe", (0, 0.5, 0))), dw.Keypoint("probe")
+    )
+    ex = dw.DexRepExtractor(hand, ["probe"], clouds, 4)
+    body_q = pose.clone()[:, None]
+    ex.compute(body_q.to(wp.device_to_torch(DEVICE)), pose.to(wp.device_to_torch(DEVICE)), ids.int())
+    f_cached = wp.to_torch(ex.gather_local_geo(cached())).clone()
+    f_step = wp.to_torch(ex.gather_local_geo(per_step(pose, ids).contiguous())).clone()
+    torch.testing.assert_close(f_step, f_cached, rtol=1e-4, atol=1e-4)
+    assert f_cached[:, :64].abs().sum() > 0 and (f_cached[:, 64:] == 0).all()  # second keypoint: nothing near
+    pose[:, 3:] = torch.tensor([0.0, 0.0, 1.0, 0.0])  # a half turn: the authors' features change with rotation
+    assert not torch.allclose(per_step(pose, ids), cached().view(3, 64, -1)[ids], atol=1e-3)
+    with pytest.raises(ValueError, match="mode='dense'"):
+        lg.LocalGeoFeatures(encoder, clouds, "dense")
