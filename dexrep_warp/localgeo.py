@@ -186,7 +186,7 @@ def load_encoder(path, device="cpu") -> tuple[PointNetEncoder, dict]:
     return encoder.eval(), blob.get("meta", {})
 
 
-def _quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Rotate v (..., 3) by xyzw quaternions q (..., 4), broadcasting."""
     u, w = q[..., :3], q[..., 3:4]
     t = 2.0 * torch.cross(u, v, dim=-1)
@@ -239,5 +239,5 @@ class LocalGeoFeatures:
             return self.table
         if object_pose is None or object_id is None:
             raise ValueError("LocalGeoFeatures(per_step): pass object_pose (E, 7) and object_id (E,)")
-        world = _quat_rotate(object_pose[:, None, 3:7], self.clouds[object_id.long()])
+        world = quat_rotate(object_pose[:, None, 3:7], self.clouds[object_id.long()])
         return self._encode(world)

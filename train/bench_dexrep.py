@@ -28,6 +28,7 @@ import warp as wp
 from scipy.spatial.transform import Rotation
 
 import dexrep_warp as dw
+from dexrep_warp.localgeo import quat_rotate
 
 # the bodies of a Shadow model that DexRep reads (plus the palm), named as in the OpenAI MJCF
 _LINKS = dict.fromkeys([k.link for k in dw.SHADOW_HAND.keypoints] + [dw.SHADOW_HAND.anchor.link])
@@ -90,13 +91,6 @@ def make_scene(points, normals, num_envs: int, hand: dw.HandSpec, rng: np.random
 
 
 # ------------------------------------------------------------------------------------ torch reference
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate v by xyzw quaternions q (broadcasting)."""
-    u, w = q[..., :3], q[..., 3:4]
-    t = 2.0 * torch.cross(u, v, dim=-1)
-    return v + w * t + torch.cross(u, t, dim=-1)
-
-
 class TorchDexRep:
     """The authors' brute-force pipeline on the GPU (cdist everywhere)."""
 
