@@ -149,10 +149,11 @@ def convert_object(
     watertight = bool(mesh.is_watertight)
     reference = mesh if watertight else mesh.convex_hull
     volume = float(abs(reference.volume))
-    part_volumes = np.array([abs(p.convex_hull.volume) for p in parts])
-    total_mass = float(mass) if mass is not None else density * volume
-    # inertia from the convex parts at uniform density (they are what the simulator collides with)
+    # the simulator collides with each part's hull: volumes and inertia come from the hulls, computed once
     props = [p.convex_hull for p in parts]
+    part_volumes = np.array([abs(h.volume) for h in props])
+    total_mass = float(mass) if mass is not None else density * volume
+    # inertia from the convex parts at uniform density
     com = sum(p.center_mass * v for p, v in zip(props, part_volumes)) / part_volumes.sum()
     inertia = np.zeros((3, 3))
     for p, v in zip(props, part_volumes):
