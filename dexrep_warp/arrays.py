@@ -18,8 +18,9 @@ def _scalar_and_width(dtype):
 def as_warp(x, dtype, shape: tuple[int, ...], what: str, device) -> wp.array:
     """``x`` as a wp.array of ``dtype`` and ``shape`` on ``device``, sharing memory (no copy).
 
-    Accepts a wp.array of that dtype, or a contiguous torch tensor whose trailing dimension holds the
-    vector (e.g. (E, B, 7) float32 for (E, B) transforms). Anything else raises ValueError naming ``what``.
+    Accepts a wp.array of that dtype, or a torch tensor whose trailing dimension holds the vector (e.g.
+    (E, B, 7) float32 for (E, B) transforms). The tensor may be a strided view (e.g. one body's poses
+    out of Newton's body_q) as long as each vector is contiguous. Anything else raises ValueError naming ``what``.
     """
     shape = tuple(shape)
     device = wp.get_device(device)
@@ -44,8 +45,8 @@ def as_warp(x, dtype, shape: tuple[int, ...], what: str, device) -> wp.array:
             raise ValueError(
                 f"{what}: need a {want_dtype} tensor with shape {want_shape}, got {x.dtype} with shape {tuple(x.shape)}"
             )
-        if not x.is_contiguous():
-            raise ValueError(f"{what}: the tensor must be contiguous (call .contiguous() once, outside the step)")
+        if width is not None and x.stride(-1) != 1:
+            raise ValueError(f"{what}: each vector must be contiguous (stride 1 on the last axis); pass .contiguous()")
         out = wp.from_torch(x, dtype=dtype)
         if out.device != device:
             raise ValueError(f"{what}: the tensor is on {x.device}, this object is on {device}")

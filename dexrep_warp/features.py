@@ -16,17 +16,18 @@ from dexrep_warp.kernels import dexrep as K
 
 def resolve_links(links: Sequence[str], body_names: Sequence[str], what: str) -> list[int]:
     """Index of each link in ``body_names``: an exact name, else the unique name whose last component
-    after '/' or ':' equals the link."""
-    leaves: dict[str, list[int]] = {}
-    for i, name in enumerate(body_names):
-        leaves.setdefault(re.split(r"[/:]", name)[-1], []).append(i)
+    after '/' or ':' equals the link, else the unique one whose last component ends in '_' + link (USD prim
+    names such as ``/reach/robot0_ffdistal`` for the MJCF body ``robot0:ffdistal``)."""
+    leaves = [re.split(r"[/:]", name)[-1] for name in body_names]
     exact = {name: i for i, name in enumerate(body_names)}
     out = []
     for link in links:
         if link in exact:
             out.append(exact[link])
             continue
-        hits = leaves.get(link, [])
+        hits = [i for i, leaf in enumerate(leaves) if leaf == link]
+        if not hits:
+            hits = [i for i, leaf in enumerate(leaves) if leaf.endswith("_" + link)]
         if len(hits) != 1:
             shown = ", ".join(list(body_names)[:8]) + (", ..." if len(body_names) > 8 else "")
             problem = "matches several bodies" if hits else "is not a body of the model"

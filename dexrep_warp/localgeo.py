@@ -9,6 +9,8 @@ scaled to unit max radius (:func:`normalize_cloud`).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from torch import nn
 
@@ -157,6 +159,10 @@ WEIGHTS_FORMAT = 1
 def save_encoder(path, encoder: PointNetEncoder, meta: dict | None = None) -> None:
     """Write the encoder's weights with a format version and what it was trained on (``meta``)."""
     torch.save({"format": WEIGHTS_FORMAT, "state_dict": encoder.state_dict(), "meta": dict(meta or {})}, path)
+
+
+# the pre-trained encoder shipped with the package (train/pretrain_localgeo.py; see docs/benchmarks.md)
+SHIPPED_ENCODER = Path(__file__).resolve().parent / "weights" / "localgeo_encoder.pt"
 
 
 def load_encoder(path, device="cpu") -> tuple[PointNetEncoder, dict]:

@@ -1,0 +1,291 @@
+"""In-hand reorientation (REFERENCE.md section 1): turn the object on the upturned palm to a random goal rotation.
+
+    env = ReorientEnv(ReorientEnvCfg(num_envs=8192))       # an rsl-rl VecEnv
+    obs = env.get_observations()                            # TensorDict: prop (211), dexrep (1080), localgeo (1280)
+    obs, reward, done, extras = env.step(actions)           # actions (E, 20) in [-1, 1]
+
+Each step: absolute PD targets scaled from [-1, 1] to the actuators' ranges -> ``substeps`` physics steps
+(CUDA graph) -> reward, success (goal re-drawn in place), fall / timeout / non-finite resets (device masks,
+no host sync) -> DexRep of the new state -> observations. Everything stays on the env's device.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+import warp as wp
+from dexrep_warp.tasks import mdp
+from dexrep_warp.tasks.scene import HandObjectScene, SceneCfg
+from tensordict import TensorDict
+
+import dexrep_warp as dw
+from dexrep_warp.assets import manifest as mf
+
+OBS_PRESETS = {
+    "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy
+    "base": ("prop",),  # the paper's Base: proprioception, object and goal state only
+}
+FINGERTIPS = ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal")
+
+
+@dataclasses.dataclass
+class RewardCfg:
+    """The authors' reorientation reward (IsaacGymEnvs ShadowHand values)."""
+
+    dist_scale: float = -10.0
+    rot_eps: float = 0.1
+    action_penalty: float = -0.0002
+    success_tolerance: float = 0.1  # rad
+    success_bonus: float = 250.0
+    fall_distance: float = 0.24  # m from the goal position
+    fall_penalty: float = 0.0
+
+
+@dataclasses.dataclass
+class ReorientEnvCfg:
+    num_envs: int = 8192
+    device: str = "cuda:0"
+    seed: int = 0
+    split: str = "train"  # reorientation object split: train (seen) or test (unseen)
+    objects: tuple[str, ...] | None = None  # override the split's objects
+    obs: str = "dexrep"  # observation preset: dexrep | base
+    episode_length: int = 600  # control steps
+    reset_position_noise: float = 0.01  # m, object spawn
+    reset_dof_pos_noise: float = 0.2  # fraction of each joint's range
+    goal_position_offset: tuple[float, float, float] = (0.0, 0.0, -0.04)  # goal position = spawn + this (authors)
+    obs_clip: float = 5.0
+    vel_obs_scale: float = 0.2
+    force_obs_scale: float = 10.0
+    max_joint_speed: float = 1e3  # rad/s or m/s; beyond it (or non-finite) an env counts as unstable and is reset
+    localgeo_mode: str = "cached"  # cached (per object, rotation-invariant) | per_step (the authors' rotated clouds)
+    localgeo_encoder: str | None = None  # weights; default: the shipped encoder
+    capacity_check_interval: int = 60  # steps between host reads of the solver's overflow flags
+    reward: RewardCfg = dataclasses.field(default_factory=RewardCfg)
+    scene: SceneCfg = dataclasses.field(default_factory=SceneCfg)
+
+
+class ReorientEnv:
+    """Batched Shadow-hand reorientation; implements rsl-rl 6.1's VecEnv interface."""
+
+    def __init__(self, cfg: ReorientEnvCfg, verbose: bool = True):
+        if cfg.obs not in OBS_PRESETS:
+            raise ValueError(f"ReorientEnv: unknown obs preset {cfg.obs!r}; use one of {sorted(OBS_PRESETS)}")
+        if cfg.localgeo_mode not in ("cached", "per_step"):
+            raise ValueError(f"ReorientEnv: localgeo_mode={cfg.localgeo_mode!r}; use 'cached' or 'per_step'")
+        self.cfg = cfg
+        wp.init()
+        names = list(cfg.objects) if cfg.objects else mf.split_objects("reorient", cfg.split)
+        self.scene = sc = HandObjectScene(cfg.scene, cfg.num_envs, names, device=cfg.device, verbose=verbose)
+        self.num_envs, self.num_actions = cfg.num_envs, sc.num_actuators
+        self.max_episode_length = cfg.episode_length
+        self.device = sc.torch_device
+        dev, E = self.device, self.num_envs
+        self._gen = torch.Generator(device=dev).manual_seed(cfg.seed)
+        self._spawn = torch.tensor(sc.spawn_pos, dtype=torch.float32, device=dev).expand(E, 3)
+        self._goal_pos = self._spawn + torch.tensor(cfg.goal_position_offset, dtype=torch.float32, device=dev)
+        self._fingertips = torch.tensor(
+            [sc.hand_body_names.index(f"robot0_{f}") for f in FINGERTIPS], dtype=torch.long, device=dev
+        )
+        self._hand_dofs = sc.hand_dofs
+
+        # DexRep: object clouds in object frames, one hash grid per object type
+        from dexrep_warp.assets.objects import read_surface_points
+
+        manifest = mf.load_manifest()
+        clouds = [read_surface_points(mf.ASSETS_DIR / manifest["objects"][n]["usd"]) for n in names]
+        hand = dw.SHADOW_HAND
+        self.clouds = dw.ObjectClouds([c[0] for c in clouds], [c[1] for c in clouds], hand.config.hash_cell_size,
+                                      device=cfg.device, names=names)  # fmt: skip
+        self.dexrep = dw.DexRepExtractor(hand, sc.hand_body_names + ["object"], self.clouds, E)
+        self._use_dexrep = cfg.obs == "dexrep"
+        self.localgeo = None
+        if self._use_dexrep:
+            from dexrep_warp import localgeo as lg
+
+            encoder, _ = lg.load_encoder(cfg.localgeo_encoder or lg.SHIPPED_ENCODER, device=dev)
+            self.localgeo = lg.LocalGeoFeatures(encoder, self.clouds, mode=cfg.localgeo_mode)
+
+        # episode state
+        self.episode_length_buf = torch.zeros(E, dtype=torch.long, device=dev)
+        self.goal_quat = torch.zeros(E, 4, device=dev)
+        self.actions = torch.zeros(E, self.num_actions, device=dev)
+        self.successes = torch.zeros(E, device=dev)  # this episode
+        self.consecutive_successes = torch.zeros(E, device=dev)
+        self._episode_reward = torch.zeros(E, device=dev)
+        self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
+        self._step_count = 0
+        self.last_log: dict[str, torch.Tensor] = {}
+        self.last_reward_mean = torch.zeros((), device=dev)
+        self._stream = None
+        if self.device.type == "cuda":
+            self._stream = torch.cuda.ExternalStream(wp.get_stream(cfg.device).cuda_stream, device=self.device)
+            with torch.cuda.stream(self._stream):
+                self.reset()
+            torch.cuda.current_stream(self.device).wait_stream(self._stream)
+        else:
+            self.reset()
+
+    # ----------------------------------------------------------------------------------------- reset
+    def reset(self) -> TensorDict:
+        """Reset every env (the runner never calls it; construction does)."""
+        self._reset_envs(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self._compute_features()
+        self._obs = self._observations()
+        return self._obs
+
+    def _uniform(self, *shape) -> torch.Tensor:
+        return torch.rand(shape, generator=self._gen, device=self.device)
+
+    def _reset_envs(self, mask: torch.Tensor) -> None:
+        """Re-spawn the masked envs: hand near its default pose, object above the palm, new goal. Device-only."""
+        sc, cfg, E = self.scene, self.cfg, self.num_envs
+        m = mask[:, None]
+        lo, hi = sc.hand_lower, sc.hand_upper
+        default = sc.default_joint_q[: self._hand_dofs]
+        hand_q = default + cfg.reset_dof_pos_noise * ((lo - default) + (hi - lo) * self._uniform(E, self._hand_dofs))
+        hand_q = torch.minimum(torch.maximum(hand_q, lo), hi)
+        obj_pos = self._spawn + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
+        obj_quat = mdp.random_quat(E, self._gen, self.device)
+        q = torch.cat([hand_q, obj_pos, obj_quat], dim=1)
+        sc.joint_q.copy_(torch.where(m, q, sc.joint_q))
+        sc.joint_qd.copy_(torch.where(m, torch.zeros_like(sc.joint_qd), sc.joint_qd))
+        sc.joint_target_q.copy_(torch.where(m, q, sc.joint_target_q))
+        sc.reset_worlds(mask)
+        self.goal_quat.copy_(torch.where(m, mdp.random_quat(E, self._gen, self.device), self.goal_quat))
+        self.actions.copy_(torch.where(m, self._actions_of(hand_q), self.actions))
+        zero = torch.zeros((), device=self.device)
+        self.episode_length_buf.copy_(torch.where(mask, 0, self.episode_length_buf))
+        self.successes.copy_(torch.where(mask, zero, self.successes))
+        self._episode_reward.copy_(torch.where(mask, zero, self._episode_reward))
+
+    def _actions_of(self, hand_q: torch.Tensor) -> torch.Tensor:
+        """The actions whose targets are this hand pose (so last_actions is consistent after a reset)."""
+        sc = self.scene
+        q = hand_q[:, sc.actuated_index]
+        return 2.0 * (q - sc.actuator_lower) / (sc.actuator_upper - sc.actuator_lower) - 1.0
+
+    # ------------------------------------------------------------------------------------------ step
+    def get_observations(self) -> TensorDict:
+        return self._obs
+
+    def step(self, actions: torch.Tensor):
+        """One control step. On the GPU the torch work runs on Warp's stream (the one the physics graph and
+        the DexRep kernels use), ordered after the caller's stream and before its next use of the results."""
+        if self._stream is None:
+            return self._step(actions)
+        caller = torch.cuda.current_stream(self.device)
+        self._stream.wait_stream(caller)
+        with torch.cuda.stream(self._stream):
+            out = self._step(actions)
+        caller.wait_stream(self._stream)
+        return out
+
+    def _step(self, actions: torch.Tensor):
+        sc, cfg = self.scene, self.cfg
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"ReorientEnv.step: actions must be ({self.num_envs}, {self.num_actions}), got "
+                             f"{tuple(actions.shape)}")  # fmt: skip
+        self.actions.copy_(torch.clamp(actions, -1.0, 1.0))
+        targets = sc.actuator_lower + 0.5 * (self.actions + 1.0) * (sc.actuator_upper - sc.actuator_lower)
+        sc.set_targets(targets)
+        sc.simulate()
+        self._step_count += 1
+        if self._step_count % cfg.capacity_check_interval == 0:
+            sc.check_capacity()
+        self.episode_length_buf += 1
+
+        # unstable envs: non-finite or exploding state -> reset and count, never handed to the learner
+        unstable = ~torch.isfinite(sc.joint_q).all(1) | ~torch.isfinite(sc.joint_qd).all(1)
+        unstable |= sc.joint_qd.abs().amax(1) > cfg.max_joint_speed
+        obj = sc.body_q[:, sc.object_body]
+        obj_pos = torch.where(unstable[:, None], self._spawn, obj[:, :3])
+        obj_quat = torch.where(unstable[:, None], self.goal_quat, obj[:, 3:7])
+        r = mdp.reorient_reward(obj_pos, obj_quat, self._goal_pos, self.goal_quat, self.actions,
+                                **dataclasses.asdict(cfg.reward))  # fmt: skip
+        reward = torch.where(unstable, 0.0, r["reward"])
+        success = r["success"] & ~unstable
+        self.successes += success.float()
+        self.consecutive_successes = torch.where(success, self.consecutive_successes + 1, self.consecutive_successes)
+        # success: a new goal, same episode
+        self.goal_quat.copy_(
+            torch.where(success[:, None], mdp.random_quat(self.num_envs, self._gen, self.device), self.goal_quat)
+        )
+        self._episode_reward += reward
+        time_out = self.episode_length_buf >= self.max_episode_length
+        fell = r["fell"] & ~unstable
+        done = fell | time_out | unstable
+        # per-episode metrics of the envs that finish now (means over the finished ones)
+        finished = done.float()
+        n_done = finished.sum().clamp(min=1.0)
+        log = {
+            "success_rate": (((r["theta"] < cfg.reward.success_tolerance) & ~unstable).float() * finished).sum()
+            / n_done,
+            "successes_per_episode": (self.successes * finished).sum() / n_done,
+            "consecutive_successes": self.consecutive_successes.mean(),
+            "mean_theta": (r["theta"] * ~unstable).sum() / (~unstable).sum().clamp(min=1),
+            "fall_rate": (fell.float() * finished).sum() / n_done,
+            "episodes_done": finished.sum(),
+            "unstable_resets": unstable.sum(),
+        }
+        self._unstable_total += unstable.sum()
+        log["unstable_resets_total"] = self._unstable_total.clone()
+        for k, v in r["terms"].items():
+            log[f"reward/{k}"] = v.mean()
+        # consecutive successes (IsaacGym style) restart with each episode
+        self.consecutive_successes = torch.where(done, 0.0, self.consecutive_successes)
+        self._reset_envs(done)
+        self._compute_features()
+        self._obs = self._observations()
+        self.last_log, self.last_reward_mean = log, reward.mean()
+        extras = {"time_outs": time_out & ~fell & ~unstable, "log": log}
+        return self._obs, reward, done, extras
+
+    # ----------------------------------------------------------------------------------- observations
+    def _compute_features(self) -> None:
+        if not self._use_dexrep:
+            return
+        sc = self.scene
+        self.dexrep.compute(sc.body_q, sc.body_q[:, sc.object_body], sc.object_id)
+        if self.localgeo.mode == "cached":
+            self.dexrep.gather_local_geo(self.localgeo())
+        else:
+            self.dexrep.gather_local_geo(self.localgeo(sc.body_q[:, sc.object_body], sc.object_id))
+
+    def _observations(self) -> TensorDict:
+        """Copies (rsl-rl keeps the previous observation while the next step runs)."""
+        sc, cfg = self.scene, self.cfg
+        n = self._hand_dofs
+        q, qd = sc.joint_q[:, :n], sc.joint_qd[:, :n]
+        obj = sc.body_q[:, sc.object_body]
+        obj_vel = sc.body_qd[:, sc.object_body]
+        tips = torch.cat([sc.body_q[:, self._fingertips], sc.body_qd[:, self._fingertips]], dim=-1)
+        goal = torch.cat([self._goal_pos, self.goal_quat], dim=1)
+        prop = torch.cat(
+            [
+                2.0 * (q - sc.hand_lower) / (sc.hand_upper - sc.hand_lower) - 1.0,  # 24
+                cfg.vel_obs_scale * qd,  # 24
+                cfg.force_obs_scale * sc.qfrc_actuator[:, :n],  # 24
+                obj,  # 7
+                obj_vel[:, :3],  # 3
+                cfg.vel_obs_scale * obj_vel[:, 3:],  # 3
+                goal,  # 7
+                mdp.quat_mul(obj[:, 3:7], mdp.quat_conjugate(self.goal_quat)),  # 4
+                tips.reshape(self.num_envs, -1),  # 5 x 13
+                cfg.force_obs_scale * sc.body_parent_f[:, self._fingertips].reshape(self.num_envs, -1),  # 5 x 6
+                self.actions,  # 20
+            ],
+            dim=1,
+        )
+        groups = {"prop": prop}
+        if self._use_dexrep:
+            groups["dexrep"] = torch.cat([wp.to_torch(self.dexrep.surface), wp.to_torch(self.dexrep.occupancy)], 1)
+            groups["localgeo"] = wp.to_torch(self.dexrep.local_geo)
+        clip = cfg.obs_clip
+        groups = {k: torch.clamp(v, -clip, clip) for k, v in groups.items()}
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
+
+    @staticmethod
+    def obs_sizes(preset: str) -> dict[str, int]:
+        sizes = {"prop": 211, "dexrep": 1080, "localgeo": 1280}
+        return {g: sizes[g] for g in OBS_PRESETS[preset]}

@@ -1,0 +1,275 @@
+"""A hand and one rigid object per world on Newton's SolverMuJoCo, batched over thousands of worlds.
+
+Worlds differ only in their object. Newton 1.8's SolverMuJoCo pads mesh-geom slots per body across worlds
+(each world gets its own ``geom_dataid``, sizes, bounds, mass and inertia; missing parts have dataid -1 and
+drop out of mujoco_warp's broad phase), so each world is built with its own object's convex parts and
+native MuJoCo contacts are kept. Objects are assigned to worlds round-robin at build time, so every object
+of the split is simulated by num_envs / len(objects) worlds.
+
+The scene owns the Newton model, solver, state and control, exposes zero-copy torch views per world
+(``joint_q`` (E, C), ``body_q`` (E, B, 7), ...), and steps the physics through a CUDA graph on the GPU.
+Task logic (rewards, resets, observations) lives in the tasks built on it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+import warp as wp
+
+from dexrep_warp.assets import manifest as mf
+
+
+@dataclasses.dataclass
+class SolverCfg:
+    """SolverMuJoCo settings; defaults are Isaac Lab's Newton Shadow-hand preset (REFERENCE.md section 4)."""
+
+    solver: str = "newton"
+    integrator: str = "implicitfast"
+    cone: str = "elliptic"
+    impratio: float = 10.0
+    iterations: int = 100
+    ls_iterations: int = 50
+    njmax: int = 200  # constraint rows per world
+    nconmax: int = 100  # contacts per world (pooled over worlds); < ~100 overflowed with many-part objects
+
+
+@dataclasses.dataclass
+class HandDriveCfg:
+    """PD gains of the hand's position actuators (stiffness N m/rad, damping N m s/rad) and joint friction.
+
+    Isaac Lab's Newton Shadow settings: wrist 5 / 0.5, fingers 1 / 0.1 (damping as the actuator's kd),
+    armature 2e-3, friction 1e-2.
+    """
+
+    wrist_stiffness: float = 5.0
+    wrist_damping: float = 0.5
+    finger_stiffness: float = 1.0
+    finger_damping: float = 0.1
+    armature: float = 2e-3
+    friction: float = 1e-2
+
+
+@dataclasses.dataclass
+class SceneCfg:
+    hand: str = "shadow_hand"
+    control_dt: float = 1.0 / 60.0
+    substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
+    spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn, from the palm body origin
+    solver: SolverCfg = dataclasses.field(default_factory=SolverCfg)
+    drive: HandDriveCfg = dataclasses.field(default_factory=HandDriveCfg)
+
+
+HAND_PALM = {"shadow_hand": "robot0_palm"}
+WRIST_JOINTS = ("WRJ",)
+
+
+def _leaf(label: str) -> str:
+    return label.rsplit("/", 1)[-1]
+
+
+def _load_usd(builder, path: Path, **kwargs):
+    from newton.usd import SchemaResolverMjc, SchemaResolverNewton
+
+    if not path.is_file():
+        raise ValueError(f"asset not found: {path}; run `dexrep-usd build-all` (or check out assets_usd/)")
+    with warnings.catch_warnings():  # the converted assets' known, harmless import notes
+        warnings.simplefilter("ignore")
+        builder.add_usd(str(path), schema_resolvers=[SchemaResolverMjc(), SchemaResolverNewton()], **kwargs)
+
+
+class HandObjectScene:
+    """``num_envs`` worlds, each with the hand and one object of ``object_names`` (round-robin)."""
+
+    def __init__(self, cfg: SceneCfg, num_envs: int, object_names: list[str], device: str = "cuda:0",
+                 assets_dir: Path | None = None, verbose: bool = True):  # fmt: skip
+        import newton
+        from newton.solvers import SolverMuJoCo
+
+        if cfg.hand not in HAND_PALM:
+            raise ValueError(f"HandObjectScene: unknown hand {cfg.hand!r}; known: {sorted(HAND_PALM)}")
+        if not object_names:
+            raise ValueError("HandObjectScene: object_names is empty; pass the split's objects")
+        if num_envs < len(object_names):
+            raise ValueError(
+                f"HandObjectScene: {num_envs} envs cannot hold all {len(object_names)} objects; "
+                f"raise num_envs or pass fewer objects"
+            )
+        self.cfg, self.num_envs, self.device = cfg, num_envs, device
+        self.object_names = list(object_names)
+        manifest = mf.load_manifest(assets_dir)
+        root = Path(assets_dir) if assets_dir is not None else mf.ASSETS_DIR
+        unknown = [n for n in object_names if n not in manifest["objects"]]
+        if unknown:
+            raise ValueError(f"HandObjectScene: objects {unknown} are not in {root / mf.MANIFEST_NAME}")
+
+        def progress(msg):
+            if verbose:
+                print(f"[scene] {msg}", flush=True)
+
+        # ---- one world template per object: the hand, then the object as a free body above the palm
+        hand = newton.ModelBuilder()
+        SolverMuJoCo.register_custom_attributes(hand)
+        _load_usd(hand, root / manifest["robots"][cfg.hand]["usd"])
+        self._configure_drives(hand)
+        palm = [i for i, label in enumerate(hand.body_label) if _leaf(label) == HAND_PALM[cfg.hand]]
+        hand_model = hand.finalize(device="cpu")
+        state = hand_model.state()
+        newton.eval_fk(hand_model, hand_model.joint_q, hand_model.joint_qd, state)
+        palm_pose = state.body_q.numpy()[palm[0]]
+        self.spawn_pos = palm_pose[:3] + np.asarray(cfg.spawn_offset)
+        self.hand_body_names = [_leaf(label) for label in hand.body_label]
+        self.hand_dofs = hand.joint_dof_count
+        self.hand_coords = hand.joint_coord_count
+
+        templates = []
+        for name in self.object_names:
+            world = newton.ModelBuilder()
+            SolverMuJoCo.register_custom_attributes(world)
+            world.add_builder(hand)
+            _load_usd(world, root / manifest["objects"][name]["usd"],
+                      xform=wp.transform(wp.vec3(*self.spawn_pos), wp.quat_identity()))  # fmt: skip
+            templates.append(world)
+        self.bodies_per_world = templates[0].body_count
+        self.coords_per_world = templates[0].joint_coord_count
+        self.dofs_per_world = templates[0].joint_dof_count
+        self.object_body = self.bodies_per_world - 1  # the object is the last body of each world
+        self.object_q_start = self.hand_coords
+        self.object_qd_start = self.hand_dofs
+        for t, name in zip(templates, self.object_names):
+            if (t.body_count, t.joint_coord_count, t.joint_dof_count) != (
+                self.bodies_per_world,
+                self.coords_per_world,
+                self.dofs_per_world,
+            ):
+                raise ValueError(f"HandObjectScene: object {name!r} is not a single free body; re-convert it")
+
+        progress(f"building {num_envs} worlds over {len(object_names)} objects")
+        scene = newton.ModelBuilder()
+        SolverMuJoCo.register_custom_attributes(scene)
+        self.object_of_env = np.arange(num_envs) % len(object_names)
+        for e in range(num_envs):
+            scene.add_world(templates[self.object_of_env[e]])
+        self.model = scene.finalize(device=device)
+        progress("creating SolverMuJoCo (compiles mujoco_warp kernels on first use)")
+        s = cfg.solver
+        self.solver = SolverMuJoCo(
+            self.model, solver=s.solver, integrator=s.integrator, cone=s.cone, impratio=s.impratio,
+            iterations=s.iterations, ls_iterations=s.ls_iterations, njmax=s.njmax, nconmax=s.nconmax,
+        )  # fmt: skip
+        self.state = self.model.state()
+        self.control = self.model.control()
+        kinds = SolverMuJoCo.ObservableKind
+        self.observables = self.solver.observables({kinds.QFRC_ACTUATOR, kinds.BODY_PARENT_F, kinds.OVERFLOW})
+        newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)
+
+        # ---- actuators: MuJoCo order == Newton DOF order; each reads joint_target_q[actuated coordinate]
+        self.actuated_coords = self.solver.mjc_actuator_to_newton_target_q_idx.numpy().astype(np.int64)
+        ctrlrange = self.solver.mjw_model.actuator_ctrlrange.numpy().reshape(-1, len(self.actuated_coords), 2)[0]
+        self.num_actuators = len(self.actuated_coords)
+        lower = self.model.joint_limit_lower.numpy()[: self.hand_dofs]
+        upper = self.model.joint_limit_upper.numpy()[: self.hand_dofs]
+
+        t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=self.torch_device)  # noqa: E731
+        self.actuator_lower, self.actuator_upper = t(ctrlrange[:, 0]), t(ctrlrange[:, 1])
+        self.actuated_index = t(self.actuated_coords, torch.long)
+        self.hand_lower, self.hand_upper = t(lower), t(upper)
+        self.object_id = t(self.object_of_env, torch.int32)
+
+        # ---- zero-copy per-world views
+        E = num_envs
+        self.joint_q = wp.to_torch(self.state.joint_q).view(E, self.coords_per_world)
+        self.joint_qd = wp.to_torch(self.state.joint_qd).view(E, self.dofs_per_world)
+        self.body_q = wp.to_torch(self.state.body_q).view(E, self.bodies_per_world, 7)
+        self.body_qd = wp.to_torch(self.state.body_qd).view(E, self.bodies_per_world, 6)
+        self.joint_target_q = wp.to_torch(self.control.joint_target_q).view(E, self.coords_per_world)
+        self.qfrc_actuator = wp.to_torch(self.observables.qfrc_actuator).view(E, self.dofs_per_world)
+        self.body_parent_f = wp.to_torch(self.observables.body_parent_f).view(E, self.bodies_per_world, 6)
+        self.overflow = wp.to_torch(self.observables.overflow)
+        self.default_joint_q = self.joint_q[0].clone()
+
+        # ---- masked resets: solver.reset wants (worlds + 1,) bools, eval_fk a per-articulation mask
+        self._world_mask = torch.zeros(E + 1, dtype=torch.bool, device=self.torch_device)
+        self._world_mask_wp = wp.from_torch(self._world_mask, dtype=wp.bool)
+        self._art_world = wp.to_torch(self.model.articulation_world).long()
+        self._art_mask = torch.zeros(self.model.articulation_count, dtype=torch.bool, device=self.torch_device)
+        self._art_mask_wp = wp.from_torch(self._art_mask, dtype=wp.bool)
+        self._graph = None
+        self.sim_dt = cfg.control_dt / cfg.substeps
+        progress(
+            f"{E} worlds: {self.bodies_per_world} bodies, {self.dofs_per_world} DOFs, "
+            f"{self.num_actuators} actuators, {self.solver.mj_model.ngeom} geoms per world"
+        )
+
+    @property
+    def torch_device(self) -> torch.device:
+        return torch.device(wp.device_to_torch(self.model.device))
+
+    def _configure_drives(self, hand) -> None:
+        """Actuator gains (kd as the actuator's damping, as Isaac Lab does), armature and friction."""
+        d = self.cfg.drive
+        ke = np.asarray(hand.joint_target_ke, dtype=np.float64)
+        for k in range(hand.joint_dof_count):
+            if ke[k] == 0.0:  # unactuated (the coupled distal joints): no drive
+                continue
+            wrist = any(w in self._dof_joint_label(hand, k) for w in WRIST_JOINTS)
+            hand.joint_target_ke[k] = d.wrist_stiffness if wrist else d.finger_stiffness
+            hand.joint_target_kd[k] = d.wrist_damping if wrist else d.finger_damping
+        for k in range(hand.joint_dof_count):
+            hand.joint_armature[k] = d.armature
+            hand.joint_friction[k] = d.friction
+            hand.joint_damping[k] = 0.0  # the damping lives in the actuators now
+
+    @staticmethod
+    def _dof_joint_label(hand, dof: int) -> str:
+        starts = hand.joint_qd_start
+        j = int(np.searchsorted(np.asarray(starts), dof, side="right") - 1)
+        return _leaf(hand.joint_label[j])
+
+    # ------------------------------------------------------------------------------------ stepping
+    def set_targets(self, targets: torch.Tensor) -> None:
+        """Absolute joint targets (E, num_actuators) for the actuated coordinates."""
+        self.joint_target_q[:, self.actuated_index] = targets
+
+    def _simulate(self) -> None:
+        for _ in range(self.cfg.substeps):
+            self.solver.step(self.state, self.state, self.control, None, self.sim_dt, observables=self.observables)
+            self.state.clear_forces()
+
+    def simulate(self) -> None:
+        """One control step of physics; on the GPU a CUDA graph after the first (eager) call."""
+        if not self.model.device.is_cuda:
+            self._simulate()
+            return
+        if self._graph is None:
+            self._simulate()  # warm-up: compiles and loads every kernel outside the capture
+            with wp.ScopedCapture(device=self.model.device) as capture:
+                self._simulate()
+            self._graph = capture.graph
+            return
+        wp.capture_launch(self._graph)
+
+    def reset_worlds(self, mask: torch.Tensor) -> None:
+        """After writing joint_q / joint_qd / targets of the masked worlds: clear MuJoCo's per-world solver
+        state (warm start, applied forces) and refresh their body poses. No host sync."""
+        import newton
+
+        self._world_mask[:-1] = mask
+        self._art_mask.copy_(mask[self._art_world.clamp(min=0)] & (self._art_world >= 0))
+        self.solver.reset(self.state, world_mask=self._world_mask_wp, flags=0)
+        newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._art_mask_wp)
+
+    def check_capacity(self) -> None:
+        """Raise if any world overflowed a contact or constraint buffer in the last step (one host read)."""
+        worlds = int((self.overflow != 0).sum())
+        if worlds:
+            bits = int(self.overflow[self.overflow != 0][0])
+            raise RuntimeError(
+                f"HandObjectScene: contact/constraint capacity exceeded in {worlds} worlds (overflow bits "
+                f"{bits:#x}); raise scene.solver.nconmax (now {self.cfg.solver.nconmax}) or scene.solver.njmax "
+                f"(now {self.cfg.solver.njmax}), e.g. train/run.py --set scene.solver.nconmax=150"
+            )

@@ -1,0 +1,182 @@
+"""Train a dexrep-warp task with rsl-rl PPO.
+
+    python train/run.py --task reorient --num_envs 8000                     # DexRep policy on the GPU
+    python train/run.py --task reorient --num_envs 8000 --obs base          # the paper's Base policy
+    python train/run.py --task reorient --resume logs/reorient/RUN/model_400.pt --minutes 9
+    python train/run.py --task reorient --set scene.solver.nconmax=150 reward.fall_penalty=-50
+
+Without a GPU it falls back to a small CPU configuration (4 envs, 2 iterations) and says so. Logs go to
+--log_dir (TensorBoard curves, checkpoints every save_interval iterations, run_config.json); at the end
+the policy is exported to TorchScript and ONNX with its encoders, and the exports are checked against the
+live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def apply_overrides(cfg, assignments: list[str]):
+    """``a.b.c=value`` overrides on nested dataclasses; values are Python literals (or bare strings)."""
+    for item in assignments:
+        if "=" not in item:
+            raise SystemExit(f"--set {item!r}: use key=value, e.g. scene.solver.nconmax=150")
+        key, raw = item.split("=", 1)
+        *path, leaf = key.split(".")
+        node = cfg
+        for p in path:
+            if not hasattr(node, p):
+                raise SystemExit(f"--set {key}: {type(node).__name__} has no field {p!r}")
+            node = getattr(node, p)
+        if not dataclasses.is_dataclass(node) or leaf not in {f.name for f in dataclasses.fields(node)}:
+            fields = [f.name for f in dataclasses.fields(node)] if dataclasses.is_dataclass(node) else []
+            raise SystemExit(f"--set {key}: unknown field {leaf!r}; fields here: {fields}")
+        try:
+            value = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            value = raw
+        setattr(node, leaf, value)
+    return cfg
+
+
+class _TimeBudgetReached(Exception):
+    pass
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--task", default="reorient")
+    ap.add_argument("--num_envs", type=int, default=None, help="default: the task's (8192)")
+    ap.add_argument("--obs", default="dexrep", help="observation preset: dexrep | base")
+    ap.add_argument("--preset", default="paper", help="PPO preset")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max_iterations", type=int, default=5000)
+    ap.add_argument("--minutes", type=float, default=None, help="stop and checkpoint after this much wall time")
+    ap.add_argument("--resume", default=None, help="checkpoint (model_N.pt) to continue from")
+    ap.add_argument("--device", default=None, help="cuda:0 (default when available) or cpu")
+    ap.add_argument("--log_dir", default=None, help="default: logs/<task>/<obs>_seed<seed>")
+    ap.add_argument("--localgeo_mode", default=None, help="cached | per_step")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
+    return ap.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    from dexrep_warp.tasks import get_task
+
+    task = get_task(args.task)
+    if args.device is None:
+        args.device = "cuda:0" if torch.cuda.is_available() else "cpu"
+        if args.device == "cpu":
+            print("run.py: no GPU found -- running a small CPU configuration (4 envs, 2 iterations); "
+                  "pass --device cpu --num_envs N to choose yourself")  # fmt: skip
+            args.num_envs = args.num_envs or 4
+            args.max_iterations = min(args.max_iterations, 2)
+    env_cfg = task.env_cfg()
+    env_cfg.device, env_cfg.seed, env_cfg.obs = args.device, args.seed, args.obs
+    if args.num_envs:
+        env_cfg.num_envs = args.num_envs
+    if args.localgeo_mode:
+        env_cfg.localgeo_mode = args.localgeo_mode
+    apply_overrides(env_cfg, args.set)
+    train_cfg = task.agent(args.preset, args.obs)
+    train_cfg["seed"] = args.seed
+    log_dir = Path(args.log_dir or REPO / "logs" / args.task / f"{args.obs}_seed{args.seed}")
+    run_config = {"task": args.task, "obs": args.obs, "preset": args.preset, "env": dataclasses.asdict(env_cfg),
+                  "train": train_cfg}  # fmt: skip
+    if args.resume:
+        check_resume(args.resume, run_config)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    (log_dir / "run_config.json").write_text(json.dumps(run_config, indent=1, default=str))
+
+    torch.manual_seed(args.seed)
+    env = task.env(env_cfg)
+    from rsl_rl.runners import OnPolicyRunner
+
+    runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device=args.device)
+    if args.resume:
+        runner.load(args.resume)
+        print(f"resumed from {args.resume} (iteration {runner.current_learning_iteration})")
+    progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes)
+    runner.iteration_callbacks.append(progress)
+    remaining = args.max_iterations
+    if runner.current_learning_iteration is not None:
+        remaining = max(0, args.max_iterations - runner.current_learning_iteration - 1)
+    try:
+        runner.learn(num_learning_iterations=remaining, init_at_random_ep_len=args.resume is None)
+    except _TimeBudgetReached:
+        it = runner.current_learning_iteration
+        runner.save(str(log_dir / f"model_{it}.pt"))
+        print(f"run.py: --minutes {args.minutes} reached at iteration {it}; saved {log_dir / f'model_{it}.pt'}")
+    export_and_check(runner, env, log_dir)
+
+
+def check_resume(path: str, run_config: dict) -> None:
+    if not Path(path).is_file():
+        raise SystemExit(f"--resume {path}: no such checkpoint")
+    saved = Path(path).parent / "run_config.json"
+    if saved.is_file():
+        old = json.loads(saved.read_text())
+        for key in ("task", "obs", "preset"):
+            if old.get(key) != run_config[key]:
+                raise SystemExit(
+                    f"--resume {path}: the checkpoint was trained with {key}={old.get(key)!r}, this run has "
+                    f"{key}={run_config[key]!r}; pass --{key} {old.get(key)} or start a new run"
+                )
+
+
+class ProgressLine:
+    """One line per iteration: iteration, env-steps/s, mean step reward, success rate; stops at --minutes."""
+
+    def __init__(self, env, steps_per_env: int, minutes: float | None):
+        self.env, self.steps, self.minutes = env, steps_per_env, minutes
+        self.t0 = self.t_last = time.time()
+
+    def __call__(self, runner, it, loss_dict, stats_dict):
+        now = time.time()
+        rate = self.env.num_envs * self.steps / max(now - self.t_last, 1e-9)
+        self.t_last = now
+        log = getattr(self.env, "last_log", {})
+        rew = float(getattr(self.env, "last_reward_mean", float("nan")))
+        succ = float(log.get("success_rate", float("nan")))
+        print(f"it {it:5d} | {rate:9.0f} env-steps/s | reward {rew:8.3f} | success {succ:5.3f} | "
+              f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
+        if self.minutes is not None and now - self.t0 > 60 * self.minutes:
+            raise _TimeBudgetReached
+
+
+def export_and_check(runner, env, log_dir: Path) -> None:
+    """TorchScript + ONNX exports (with the encoders); the TorchScript output must match the live policy."""
+    out = log_dir / "exported"
+    runner.export_policy_to_jit(str(out))
+    policy = runner.alg.get_policy()
+    policy.eval()
+    obs = env.get_observations()
+    groups = runner.cfg["obs_groups"]["actor"]
+    x = torch.cat([obs[g] for g in groups], dim=-1)
+    with torch.no_grad():
+        live = policy(obs).cpu()
+        jit = torch.jit.load(str(out / "policy.pt"))(x.cpu())
+    err = float((live - jit).abs().max())
+    if err > 1e-4:
+        raise RuntimeError(f"exported TorchScript policy differs from the live one by {err:.2e}")
+    try:
+        runner.export_policy_to_onnx(str(out))
+        onnx_note = f"and {out / 'policy.onnx'}"
+    except Exception as e:  # the ONNX exporter needs onnx + onnxscript; TorchScript is the checked export
+        onnx_note = f"(ONNX export skipped: {type(e).__name__}: {str(e).splitlines()[0][:120]})"
+    print(f"exported {out / 'policy.pt'} (max |jit - live| = {err:.1e}) {onnx_note}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
