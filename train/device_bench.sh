@@ -13,7 +13,7 @@ if [ ! -d /tmp/dexrep/dexrep_warp ]; then
   PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation --no-index --target /tmp/dexrep . \
     >"$out/install.log" 2>&1 || { cat "$out/install.log"; exit 4; }
 fi
-export PYTHONPATH=/tmp/dexrep:/tmp/site
+export PYTHONPATH=/tmp/dexrep:/tmp/site DEXREP_ASSETS=$PWD/assets_usd
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 quiet() { grep -v "^Module\|^Warp\|^   \|Warning\|warn(\|add_geoms\|_convert_to_mjc"; }
 if [ "$what" = features ]; then

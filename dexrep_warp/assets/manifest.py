@@ -7,11 +7,13 @@ Splits are chosen by a fixed rule from the converted objects' measured sizes and
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets_usd"
+# the checkout's assets_usd/ (editable install); DEXREP_ASSETS points elsewhere (e.g. a non-editable install)
+ASSETS_DIR = Path(os.environ.get("DEXREP_ASSETS", Path(__file__).resolve().parents[2] / "assets_usd"))
 MANIFEST_NAME = "manifest.json"
 SPLIT_SEED = 0
 
