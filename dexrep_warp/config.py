@@ -118,7 +118,10 @@ def _shadow_hand() -> HandSpec:
     return HandSpec(
         name="shadow",
         keypoints=tips + origins + bases,
-        anchor=Keypoint("mfproximal", (0.0, 0.045, 0.0)),
+        # REFERENCE.md gives (0, 0.045, 0). In this model's link frames (the OpenAI MJCF, as converted) +y is the
+        # back of the hand: an object resting on the palm sits at y = -0.043 .. -0.071 of mfproximal (measured in
+        # the reorientation env), and +0.045 put the grid under the hand (empty in every env). So: the palm side.
+        anchor=Keypoint("mfproximal", (0.0, -0.045, 0.0)),
         config=DexRepConfig.paper("reorient"),
     )
 

@@ -15,12 +15,12 @@ import dataclasses
 
 import torch
 import warp as wp
-from dexrep_warp.tasks import mdp
-from dexrep_warp.tasks.scene import HandObjectScene, SceneCfg
 from tensordict import TensorDict
 
 import dexrep_warp as dw
 from dexrep_warp.assets import manifest as mf
+from dexrep_warp.tasks import mdp
+from dexrep_warp.tasks.scene import HandObjectScene, SceneCfg
 
 OBS_PRESETS = {
     "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy

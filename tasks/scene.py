@@ -258,6 +258,9 @@ class HandObjectScene:
         state (warm start, applied forces) and refresh their body poses. No host sync."""
         import newton
 
+        # the solver's force outputs of a reset world describe the old state (NaN if it blew up): clear them
+        self.qfrc_actuator.copy_(torch.where(mask[:, None], 0.0, self.qfrc_actuator))
+        self.body_parent_f.copy_(torch.where(mask[:, None, None], 0.0, self.body_parent_f))
         self._world_mask[:-1] = mask
         self._art_mask.copy_(mask[self._art_world.clamp(min=0)] & (self._art_world >= 0))
         self.solver.reset(self.state, world_mask=self._world_mask_wp, flags=0)

@@ -2,8 +2,9 @@
 
 import numpy as np
 import torch
-from dexrep_warp.tasks import mdp
 from scipy.spatial.transform import Rotation
+
+from dexrep_warp.tasks import mdp
 
 
 def test_quaternion_helpers_match_scipy(rng):

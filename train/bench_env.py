@@ -54,12 +54,11 @@ def main(argv=None):
     if not torch.cuda.is_available():
         sys.exit("bench_env: needs a CUDA device")
     import mujoco_warp as mjw
-    from dexrep_warp.tasks.agents import reorient_ppo
-    from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
-    from rsl_rl.modules.distribution import GaussianDistribution  # noqa: F401  (resolved by name below)
 
     from dexrep_warp import localgeo as lg
     from dexrep_warp.policy import DexRepModel
+    from dexrep_warp.tasks.agents import reorient_ppo
+    from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
 
     wp.config.quiet = True
     card = torch.cuda.get_device_name(0)

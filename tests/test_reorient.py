@@ -1,0 +1,154 @@
+"""The reorientation env on Warp's CPU device (4 worlds, 2 objects): the real Newton / mujoco_warp code path."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from dexrep_warp import localgeo as lg
+from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
+
+OBJECTS = ("009_gelatin_box", "013_apple")  # 1 and 9 convex parts: the worlds differ in mesh-geom count
+E = 4
+
+
+@pytest.fixture(scope="module")
+def encoder_path(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("enc") / "encoder.pt"
+    lg.save_encoder(path, lg.PointNetEncoder())
+    return str(path)
+
+
+def make_env(encoder_path, seed=0, **kw):
+    cfg = ReorientEnvCfg(num_envs=E, device="cpu", seed=seed, objects=OBJECTS, localgeo_encoder=encoder_path, **kw)
+    return ReorientEnv(cfg, verbose=False)
+
+
+@pytest.fixture(scope="module")
+def env(encoder_path):
+    return make_env(encoder_path)
+
+
+def random_actions(rng):
+    return torch.tensor(rng.uniform(-1, 1, size=(E, 20)), dtype=torch.float32)
+
+
+def test_observation_groups_shapes_and_layout(env, rng):
+    obs, reward, done, extras = env.step(random_actions(rng))
+    assert {k: tuple(v.shape) for k, v in obs.items()} == {"prop": (E, 211), "dexrep": (E, 1080), "localgeo": (E, 1280)}
+    for k, v in obs.items():
+        assert torch.isfinite(v).all(), k
+        assert v.abs().max() <= env.cfg.obs_clip
+    prop, sc = obs["prop"], env.scene
+    obj = sc.body_q[:, sc.object_body]
+    np.testing.assert_allclose(prop[:, 72:79].numpy(), obj.clamp(-5, 5).numpy(), atol=1e-6)  # object pose
+    np.testing.assert_allclose(prop[:, -20:].numpy(), env.actions.numpy(), atol=1e-6)  # last actions
+    # occupancy is binary, surface distances in [0, 1], the object lies in the grid (it sits on the palm)
+    occ = obs["dexrep"][:, 80:]
+    assert set(occ.unique().tolist()) <= {0.0, 1.0} and (occ.sum(1) > 0).all()
+    dist = obs["dexrep"][:, 60:80]
+    assert (dist >= 0).all() and (dist <= 1).all()
+    assert tuple(reward.shape) == (E,) and done.dtype == torch.bool
+    assert set(extras) >= {"time_outs", "log"}
+    for key in ("success_rate", "successes_per_episode", "consecutive_successes", "mean_theta", "unstable_resets"):
+        assert key in extras["log"]
+
+
+def test_reward_matches_numpy_recomputation(env, rng):
+    env.step(random_actions(rng))
+    goal_before = env.goal_quat.clone()
+    actions = random_actions(rng)
+    _, reward, done, _ = env.step(actions)
+    sc, r = env.scene, env.cfg.reward
+    keep = (~done & (env.goal_quat == goal_before).all(1)).numpy()  # neither reset nor a new goal
+    assert keep.any()
+    obj = sc.body_q[:, sc.object_body].numpy().astype(np.float64)
+    d = np.linalg.norm(obj[:, :3] - env._goal_pos.numpy(), axis=1)
+    theta = (Rotation.from_quat(obj[:, 3:7]) * Rotation.from_quat(goal_before.numpy()).inv()).magnitude()
+    expected = r.dist_scale * d + 1.0 / (theta + r.rot_eps) + r.action_penalty * (actions.numpy() ** 2).sum(1)
+    expected += r.success_bonus * (theta <= r.success_tolerance)
+    np.testing.assert_allclose(reward.numpy()[keep], expected[keep], rtol=1e-4, atol=1e-4)
+
+
+def test_success_draws_a_new_goal_without_reset(env, rng):
+    env.step(random_actions(rng))
+    sc = env.scene
+    env.goal_quat.copy_(sc.body_q[:, sc.object_body, 3:7])  # the object already matches its goal
+    length_before = env.episode_length_buf.clone()
+    goal_before = env.goal_quat.clone()
+    successes_before = env.successes.clone()
+    tolerance = env.cfg.reward.success_tolerance
+    env.cfg.reward.success_tolerance = 0.5  # the object may roll a little during the step
+    try:
+        _, reward, done, _ = env.step(env.actions.clone())  # hold the current targets
+    finally:
+        env.cfg.reward.success_tolerance = tolerance
+    hit = ~done
+    assert hit.any()
+    assert (env.successes[hit] == successes_before[hit] + 1).all()
+    assert (reward[hit] > env.cfg.reward.success_bonus - 20).all()
+    assert ((env.goal_quat[hit] - goal_before[hit]).abs().amax(1) > 1e-3).all()  # a new goal
+    assert (env.episode_length_buf[hit] == length_before[hit] + 1).all()  # same episode
+
+
+def test_fall_and_timeout_resets(env, rng):
+    env.step(random_actions(rng))
+    sc = env.scene
+    q = sc.joint_q.clone()
+    q[0, sc.object_q_start + 2] -= 0.5  # env 0: the object is far below the palm
+    sc.joint_q.copy_(q)
+    env.episode_length_buf[1] = env.max_episode_length - 1  # env 1: last step of its episode
+    _, _, done, extras = env.step(torch.zeros(E, 20))
+    assert done[0] and not extras["time_outs"][0]
+    assert done[1] and extras["time_outs"][1]
+    assert env.episode_length_buf[0] == 0 and env.episode_length_buf[1] == 0
+    spawn = torch.tensor(sc.spawn_pos, dtype=torch.float32)
+    for e in (0, 1):  # re-spawned above the palm
+        assert (sc.body_q[e, sc.object_body, :3] - spawn).abs().max() <= env.cfg.reset_position_noise + 1e-5
+
+
+def test_unstable_env_is_reset_counted_and_not_passed_on(env, rng):
+    env.step(random_actions(rng))
+    sc = env.scene
+    before = int(env._unstable_total)
+    qd = sc.joint_qd.clone()
+    qd[2, 0] = float("nan")
+    sc.joint_qd.copy_(qd)
+    obs, reward, done, extras = env.step(torch.zeros(E, 20))
+    assert done[2] and not extras["time_outs"][2]
+    assert int(extras["log"]["unstable_resets"]) >= 1 and int(env._unstable_total) >= before + 1
+    assert torch.isfinite(reward).all()
+    for v in obs.values():
+        assert torch.isfinite(v).all()
+    assert torch.isfinite(sc.joint_qd).all()
+
+
+def test_same_seed_same_observations(encoder_path, rng):
+    actions = [random_actions(rng) for _ in range(3)]
+    runs = []
+    for _ in range(2):
+        env = make_env(encoder_path, seed=7)
+        for a in actions:
+            obs, _, _, _ = env.step(a)
+        runs.append({k: v.clone() for k, v in obs.items()})
+    for k in runs[0]:
+        torch.testing.assert_close(runs[0][k], runs[1][k], rtol=0, atol=0)
+
+
+def test_bad_configuration_is_a_clear_error(encoder_path):
+    with pytest.raises(ValueError, match="unknown obs preset 'pixels'"):
+        make_env(encoder_path, obs="pixels")
+    with pytest.raises(ValueError, match="not in"):
+        ReorientEnv(dataclasses.replace(ReorientEnvCfg(num_envs=2, device="cpu"), objects=("no_such_object",)))
+    with pytest.raises(ValueError, match="cannot hold all 2 objects"):
+        ReorientEnv(ReorientEnvCfg(num_envs=1, device="cpu", objects=OBJECTS))
+
+
+def test_wrong_action_shape_is_a_clear_error(env):
+    with pytest.raises(ValueError, match="actions must be \\(4, 20\\)"):
+        env.step(torch.zeros(E, 19))
