@@ -114,6 +114,8 @@ class ReorientEnv:
         self.consecutive_successes = torch.zeros(E, device=dev)
         self._episode_reward = torch.zeros(E, device=dev)
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
+        self._episode_stats = {k: torch.zeros((), device=dev) for k in ("success_rate", "successes_per_episode",
+                                                                       "fall_rate")}  # fmt: skip
         self._step_count = 0
         self.last_log: dict[str, torch.Tensor] = {}
         self.last_reward_mean = torch.zeros((), device=dev)
@@ -215,19 +217,24 @@ class ReorientEnv:
         time_out = self.episode_length_buf >= self.max_episode_length
         fell = r["fell"] & ~unstable
         done = fell | time_out | unstable
-        # per-episode metrics of the envs that finish now (means over the finished ones)
+        # per-episode metrics as running means over about num_envs recent episodes (device-only: no branch
+        # on whether any episode ended this step; rsl-rl averages every step's value over the iteration)
         finished = done.float()
-        n_done = finished.sum().clamp(min=1.0)
-        log = {
-            "success_rate": (((r["theta"] < cfg.reward.success_tolerance) & ~unstable).float() * finished).sum()
-            / n_done,
-            "successes_per_episode": (self.successes * finished).sum() / n_done,
-            "consecutive_successes": self.consecutive_successes.mean(),
-            "mean_theta": (r["theta"] * ~unstable).sum() / (~unstable).sum().clamp(min=1),
-            "fall_rate": (fell.float() * finished).sum() / n_done,
-            "episodes_done": finished.sum(),
-            "unstable_resets": unstable.sum(),
+        n_done = finished.sum()
+        w = n_done / (n_done + self.num_envs)
+        batch = {
+            "success_rate": ((r["theta"] < cfg.reward.success_tolerance) & ~unstable).float(),
+            "successes_per_episode": self.successes,
+            "fall_rate": fell.float(),
         }
+        for k, v in batch.items():
+            mean = (v * finished).sum() / n_done.clamp(min=1.0)
+            self._episode_stats[k] += w * (mean - self._episode_stats[k])
+        log = {k: v.clone() for k, v in self._episode_stats.items()}
+        log["consecutive_successes"] = self.consecutive_successes.mean()
+        log["mean_theta"] = (r["theta"] * ~unstable).sum() / (~unstable).sum().clamp(min=1)
+        log["episodes_done"] = n_done
+        log["unstable_resets"] = unstable.sum()
         self._unstable_total += unstable.sum()
         log["unstable_resets_total"] = self._unstable_total.clone()
         for k, v in r["terms"].items():
@@ -238,6 +245,9 @@ class ReorientEnv:
         self._compute_features()
         self._obs = self._observations()
         self.last_log, self.last_reward_mean = log, reward.mean()
+        # per env, of the step just taken (before its resets): for evaluation
+        self.last_final_success = batch["success_rate"].bool()
+        self.last_step_success = success
         extras = {"time_outs": time_out & ~fell & ~unstable, "log": log}
         return self._obs, reward, done, extras
 

@@ -1,0 +1,130 @@
+"""Evaluate a trained policy on the seen (train) and unseen (test) objects.
+
+    python train/eval.py --checkpoint logs/reorient/dexrep_seed0/model_4999.pt --episodes_per_object 10
+
+Deterministic policy (the mean action), one episode per env, ``--episodes_per_object`` envs per object
+(objects are assigned to envs round-robin). Per object and per split: success rate (final rotation
+distance < 0.1 rad), successes per episode (goals reached, each re-drawn in place) and mean episode
+reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from run import apply_overrides  # noqa: E402
+
+
+def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int):
+    from rsl_rl.runners import OnPolicyRunner
+
+    from dexrep_warp.assets import manifest as mf
+
+    names = mf.split_objects(run_config["task"], split)
+    env_cfg = task.env_cfg()
+    env_cfg.device, env_cfg.seed, env_cfg.obs, env_cfg.split = device, seed, run_config["obs"], split
+    env_cfg.num_envs = per_object * len(names)
+    env_cfg.localgeo_mode = run_config["env"].get("localgeo_mode", env_cfg.localgeo_mode)
+    env_cfg.objects = None
+    env = task.env(env_cfg)
+    train_cfg = run_config["train"]
+    runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=device)
+    runner.load(checkpoint, load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False})
+    policy = runner.get_inference_policy(device)
+    E = env.num_envs
+    finished = torch.zeros(E, dtype=torch.bool, device=env.device)
+    success = torch.zeros(E, device=env.device)
+    goals = torch.zeros(E, device=env.device)
+    ep_reward = torch.zeros(E, device=env.device)
+    obs = env.get_observations()
+    tol = env.cfg.reward.success_tolerance
+    with torch.inference_mode():
+        for step in range(env.max_episode_length + 1):
+            actions = policy(obs)
+            # read the episode's state before step() resets the envs that end in it
+            successes_before = env.successes.clone()
+            obs, reward, done, extras = env.step(actions)
+            live = ~finished
+            ep_reward += reward * live
+            now = done & live
+            # the step's theta is gone after the reset; the env logs the final-theta success per finished env
+            theta_ok = env.last_final_success
+            success = torch.where(now, theta_ok.float(), success)
+            goals = torch.where(now, successes_before + env.last_step_success.float(), goals)
+            finished |= done
+            if step % 100 == 0:
+                print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
+            if bool(finished.all()):
+                break
+    ids = env.scene.object_id.long()
+    rows = []
+    for k, name in enumerate(names):
+        m = ids == k
+        rows.append(
+            {
+                "object": name,
+                "episodes": int(m.sum()),
+                "success_rate": float(success[m].mean()),
+                "successes_per_episode": float(goals[m].mean()),
+                "mean_reward": float(ep_reward[m].mean()),
+            }
+        )
+    summary = {"split": split, "objects": len(names), "episodes": E, "success_rate": float(success.mean()),
+               "successes_per_episode": float(goals.mean()), "mean_reward": float(ep_reward.mean()),
+               "success_tolerance": tol}  # fmt: skip
+    return summary, rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--episodes_per_object", type=int, default=10)
+    ap.add_argument("--splits", default="train,test")
+    ap.add_argument("--device", default=None)
+    ap.add_argument("--seed", type=int, default=1000, help="eval seed (spawn poses and goals)")
+    ap.add_argument("--out", default=None, help="folder for eval.json / eval.md (default: the checkpoint's)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
+    args = ap.parse_args(argv)
+    ckpt = Path(args.checkpoint)
+    cfg_path = ckpt.parent / "run_config.json"
+    if not ckpt.is_file() or not cfg_path.is_file():
+        raise SystemExit(f"--checkpoint {ckpt}: need the checkpoint and its run_config.json beside it")
+    run_config = json.loads(cfg_path.read_text())
+    device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
+    from dexrep_warp.tasks import get_task
+
+    task = get_task(run_config["task"])
+    task_env_cfg = task.env_cfg
+    task = task.__class__(lambda: apply_overrides(task_env_cfg(), args.set), task.env, task.agent)
+    results = {"checkpoint": str(ckpt), "obs": run_config["obs"], "task": run_config["task"], "splits": {}}
+    for split in args.splits.split(","):
+        summary, rows = evaluate_split(task, run_config, str(ckpt), split, args.episodes_per_object, device, args.seed)
+        results["splits"][split] = {"summary": summary, "objects": rows}
+    out = Path(args.out or ckpt.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval.json").write_text(json.dumps(results, indent=1))
+    lines = [f"# {run_config['task']} / {run_config['obs']}: {ckpt.name}", "",
+             "| split | objects | episodes | success % | successes / episode | mean reward |",
+             "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for split, r in results["splits"].items():
+        s = r["summary"]
+        lines.append(f"| {split} | {s['objects']} | {s['episodes']} | {100 * s['success_rate']:.1f} | "
+                     f"{s['successes_per_episode']:.2f} | {s['mean_reward']:.1f} |")  # fmt: skip
+    for split, r in results["splits"].items():
+        lines += ["", f"## {split}", "", "| object | success % | successes / episode | mean reward |",
+                  "|---|---:|---:|---:|"]  # fmt: skip
+        lines += [f"| {o['object']} | {100 * o['success_rate']:.1f} | {o['successes_per_episode']:.2f} | "
+                  f"{o['mean_reward']:.1f} |" for o in r["objects"]]  # fmt: skip
+    (out / "eval.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines[: 4 + len(results["splits"])]))
+    print(f"wrote {out / 'eval.json'} and {out / 'eval.md'}")
+
+
+if __name__ == "__main__":
+    main()
