@@ -1,0 +1,75 @@
+"""train/run.py, train/eval.py and train/plot_curves.py end to end on the CPU (the CI smoke run)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from dexrep_warp import localgeo as lg
+
+TRAIN = Path(__file__).resolve().parents[1] / "train"
+sys.path.insert(0, str(TRAIN))
+
+import eval as eval_script  # noqa: E402
+import plot_curves  # noqa: E402
+import run  # noqa: E402
+
+OBJECTS = "objects=('009_gelatin_box', '013_apple')"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    torch.manual_seed(0)
+    encoder = root / "encoder.pt"
+    lg.save_encoder(encoder, lg.PointNetEncoder())
+    log_dir = root / "run"
+    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2", "--log_dir",
+              str(log_dir), "--set", OBJECTS, f"localgeo_encoder='{encoder}'"])  # fmt: skip
+    return log_dir, encoder
+
+
+def test_run_writes_checkpoints_logs_and_checked_exports(trained):
+    log_dir, _ = trained
+    assert (log_dir / "model_1.pt").is_file()
+    assert list(log_dir.glob("events.out.tfevents.*"))
+    assert (log_dir / "exported" / "policy.pt").is_file()
+    cfg = json.loads((log_dir / "run_config.json").read_text())
+    assert cfg["obs"] == "dexrep" and cfg["env"]["num_envs"] == 4
+
+
+def test_resume_continues_and_refuses_another_configuration(trained):
+    log_dir, encoder = trained
+    common = ["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
+              f"localgeo_encoder='{encoder}'"]  # fmt: skip
+    with pytest.raises(SystemExit, match="trained with obs='dexrep'"):
+        run.main([*common, "--obs", "base", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
+    run.main([*common, "--max_iterations", "3", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
+    assert (log_dir / "model_2.pt").is_file()  # iteration 2 follows the resumed iteration 1
+
+
+def test_unknown_task_and_override_are_clear_errors():
+    with pytest.raises(ValueError, match="unknown task 'juggle'"):
+        run.main(["--task", "juggle", "--device", "cpu"])
+    with pytest.raises(SystemExit, match="unknown field 'nconmx'"):
+        run.main(["--task", "reorient", "--device", "cpu", "--set", "scene.solver.nconmx=5"])
+
+
+def test_eval_and_curves(trained, tmp_path):
+    log_dir, encoder = trained
+    eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
+                      "--device", "cpu", "--out", str(tmp_path), "--set", "episode_length=20",
+                      f"localgeo_encoder='{encoder}'"])  # fmt: skip
+    result = json.loads((tmp_path / "eval.json").read_text())
+    summary = result["splits"]["test"]["summary"]
+    assert summary["objects"] == 12 and summary["episodes"] == 12
+    assert 0.0 <= summary["success_rate"] <= 1.0
+    assert len(result["splits"]["test"]["objects"]) == 12
+    assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
+    pytest.importorskip("matplotlib")
+    plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])
+    assert (tmp_path / "curves.png").stat().st_size > 1000

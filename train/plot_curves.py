@@ -1,0 +1,58 @@
+"""Training curves from rsl-rl TensorBoard logs: success rate and mean reward vs env steps, one line per run.
+
+python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+TAGS = {"success rate": "Episode/success_rate", "mean step reward": "Training/mean_reward"}
+
+
+def read_run(log_dir: Path) -> dict[str, tuple[list[float], list[float]]]:
+    """{label: (env steps, values)} for the TAGS present in a run's event files."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    config = json.loads((log_dir / "run_config.json").read_text())
+    per_iteration = config["env"]["num_envs"] * config["train"]["num_steps_per_env"]
+    out = {}
+    for label, tag in TAGS.items():
+        if tag in acc.Tags().get("scalars", []):
+            events = acc.Scalars(tag)
+            out[label] = ([(e.step + 1) * per_iteration for e in events], [e.value for e in events])
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("log_dirs", nargs="+")
+    ap.add_argument("--out", default="curves.png")
+    args = ap.parse_args(argv)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(TAGS), figsize=(6 * len(TAGS), 4))
+    for d in map(Path, args.log_dirs):
+        curves = read_run(d)
+        for ax, label in zip(axes, TAGS):
+            if label in curves:
+                ax.plot(*curves[label], label=d.name)
+    for ax, label in zip(axes, TAGS):
+        ax.set_xlabel("env steps")
+        ax.set_title(label)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=120)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
