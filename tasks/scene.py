@@ -171,6 +171,7 @@ class HandObjectScene:
         self.actuated_coords = self.solver.mjc_actuator_to_newton_target_q_idx.numpy().astype(np.int64)
         ctrlrange = self.solver.mjw_model.actuator_ctrlrange.numpy().reshape(-1, len(self.actuated_coords), 2)[0]
         self.num_actuators = len(self.actuated_coords)
+        self.actuator_joints = [self._dof_joint_label(hand, int(c)) for c in self.actuated_coords]  # e.g. robot0_FFJ2
         lower = self.model.joint_limit_lower.numpy()[: self.hand_dofs]
         upper = self.model.joint_limit_upper.numpy()[: self.hand_dofs]
 

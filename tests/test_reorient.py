@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from dexrep_warp import localgeo as lg
+from dexrep_warp.tasks import mdp
 from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
 
 OBJECTS = ("009_gelatin_box", "013_apple")  # 1 and 9 convex parts: the worlds differ in mesh-geom count
@@ -152,3 +154,32 @@ def test_bad_configuration_is_a_clear_error(encoder_path):
 def test_wrong_action_shape_is_a_clear_error(env):
     with pytest.raises(ValueError, match="actions must be \\(4, 20\\)"):
         env.step(torch.zeros(E, 19))
+
+
+def test_scripted_hand_holds_and_rolls_the_object(env):
+    """The drive gains (Isaac Lab's Newton Shadow values) hold an object still and can roll it."""
+    sc = env.scene
+    fingers = [i for i, j in enumerate(sc.actuator_joints) if j[-4:] in ("FFJ2", "FFJ1", "MFJ2", "MFJ1", "RFJ2",
+               "RFJ1", "LFJ2", "LFJ1")]  # fmt: skip
+    thumb = [i for i, j in enumerate(sc.actuator_joints) if j.endswith(("THJ1", "THJ0"))]
+    assert len(fingers) == 8 and len(thumb) == 2
+
+    def roll(t):
+        a = torch.zeros(E, 20)
+        a[:, fingers] = 0.6 * math.sin(2 * math.pi * t / 60)  # curl and open the fingers at 1 Hz
+        a[:, thumb] = -0.6 * math.sin(2 * math.pi * t / 60)
+        return a
+
+    rotation = {}
+    for name, policy in (("hold", lambda t: torch.zeros(E, 20)), ("roll", roll)):
+        env.reset()
+        fell = torch.zeros(E, dtype=torch.bool)
+        for _ in range(60):  # 1 s to settle on the palm
+            fell |= env.step(torch.zeros(E, 20))[2]
+        start = sc.body_q[:, sc.object_body, 3:7].clone()
+        for t in range(90):
+            fell |= env.step(policy(t))[2]
+        assert not fell.any(), f"{name}: the object fell in envs {fell.nonzero().flatten().tolist()}"
+        rotation[name] = mdp.rotation_distance(sc.body_q[:, sc.object_body, 3:7], start)
+    assert (rotation["hold"] < 0.1).all(), rotation
+    assert rotation["roll"].mean() > max(0.1, 3 * rotation["hold"].mean()), rotation
