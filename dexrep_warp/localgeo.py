@@ -118,19 +118,23 @@ def emd_sinkhorn(a: torch.Tensor, b: torch.Tensor, epsilon: float = 3e-3, iterat
     """Earth mover's distance between equal-size (B, N, 3) clouds: mean matched distance.
 
     Entropic optimal transport (log-domain Sinkhorn) with uniform weights approximates the exact one-to-one
-    assignment; ``tests/test_localgeo.py`` measures its error against scipy's exact assignment.
+    assignment; ``tests/test_localgeo.py`` measures its error against scipy's exact assignment. The
+    potentials are iterated without autograd and the gradient flows through the cost of the final plan
+    (the envelope theorem), which keeps backward to one N x N pass instead of one per iteration.
     """
     if a.shape != b.shape:
         raise ValueError(f"emd_sinkhorn: clouds must have the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
     cost = torch.cdist(a, b)
     n = a.shape[1]
-    log_w = torch.full((a.shape[0], n), -torch.log(torch.tensor(float(n))), device=a.device, dtype=a.dtype)
-    f = torch.zeros_like(log_w)
-    g = torch.zeros_like(log_w)
-    for _ in range(iterations):
-        f = -epsilon * torch.logsumexp((g[:, None, :] - cost) / epsilon + log_w[:, None, :], dim=2)
-        g = -epsilon * torch.logsumexp((f[:, :, None] - cost) / epsilon + log_w[:, :, None], dim=1)
-    plan = torch.exp((f[:, :, None] + g[:, None, :] - cost) / epsilon + log_w[:, :, None] + log_w[:, None, :])
+    log_w = -torch.log(torch.tensor(float(n), device=a.device, dtype=a.dtype))
+    with torch.no_grad():
+        c = cost / epsilon
+        f = torch.zeros(a.shape[:2], device=a.device, dtype=a.dtype)  # potentials / epsilon
+        g = torch.zeros_like(f)
+        for _ in range(iterations):
+            f = -torch.logsumexp(g[:, None, :] - c, dim=2) - log_w
+            g = -torch.logsumexp(f[:, :, None] - c, dim=1) - log_w
+    plan = torch.exp(f[:, :, None] + g[:, None, :] - cost / epsilon + 2 * log_w)
     return (plan * cost).sum(dim=(1, 2))
 
 
