@@ -143,6 +143,9 @@ class ReorientEnv:
         """Re-spawn the masked envs: hand near its default pose, object above the palm, new goal. Device-only."""
         sc, cfg, E = self.scene, self.cfg, self.num_envs
         m = mask[:, None]
+        if cfg.scene.redraw_objects:
+            drawn = torch.randint(len(sc.object_names), (E,), generator=self._gen, device=self.device)
+            sc.redraw_objects(torch.where(mask, drawn, -1))
         lo, hi = sc.hand_lower, sc.hand_upper
         default = sc.default_joint_q[: self._hand_dofs]
         hand_q = default + cfg.reset_dof_pos_noise * ((lo - default) + (hi - lo) * self._uniform(E, self._hand_dofs))

@@ -60,6 +60,9 @@ class SceneCfg:
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
     spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn, from the palm body origin
+    # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); costs a
+    # recomputation of MuJoCo's derived constants over all worlds every step (bench_env measures both)
+    redraw_objects: bool = True
     solver: SolverCfg = dataclasses.field(default_factory=SolverCfg)
     drive: HandDriveCfg = dataclasses.field(default_factory=HandDriveCfg)
 
@@ -200,6 +203,9 @@ class HandObjectScene:
         self._art_mask = torch.zeros(self.model.articulation_count, dtype=torch.bool, device=self.torch_device)
         self._art_mask_wp = wp.from_torch(self._art_mask, dtype=wp.bool)
         self._graph = None
+        self._redraw = None
+        if cfg.redraw_objects:
+            self._init_redraw()  # before the physics graph is captured: it may replace geom_dataid
         self.sim_dt = cfg.control_dt / cfg.substeps
         progress(
             f"{E} worlds: {self.bodies_per_world} bodies, {self.dofs_per_world} DOFs, "
@@ -266,6 +272,63 @@ class HandObjectScene:
         self._art_mask.copy_(mask[self._art_world.clamp(min=0)] & (self._art_world >= 0))
         self.solver.reset(self.state, world_mask=self._world_mask_wp, flags=0)
         newton.eval_fk(self.model, self.state.joint_q, self.state.joint_qd, self.state, mask=self._art_mask_wp)
+
+    # ------------------------------------------------------------------------ objects re-drawn at reset
+    # MuJoCo Warp keeps the mesh catalogue of every object (each is in some world since the round-robin
+    # build) and per-world geom slots; a world changes object by taking another world's slot rows
+    # (geom_dataid, size, bounds, pose, friction) and the object body's mass, COM and inertia, then MuJoCo's
+    # derived constants are recomputed (notify BODY_INERTIAL_PROPERTIES: set_const over all worlds).
+    # Newton's own shape arrays keep the build-time object: fine with MuJoCo's contacts, which this scene uses.
+    _REDRAW_GEOM_FIELDS = ("geom_dataid", "geom_size", "geom_aabb", "geom_rbound", "geom_pos", "geom_quat",
+                           "geom_friction")  # fmt: skip
+    _REDRAW_BODY_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia")
+
+    def _init_redraw(self) -> None:
+        m = self.solver.mjw_model
+        E, dev = self.num_envs, self.torch_device
+        if m.geom_dataid.shape[0] == 1:  # every world has the same meshes: give each world its own row
+            m.geom_dataid = wp.array(np.tile(m.geom_dataid.numpy(), (E, 1)), dtype=wp.int32, device=self.model.device)
+        mj_body = int(np.flatnonzero(self.solver.mjc_body_to_newton.numpy()[0] == self.object_body)[0])
+        slots = torch.as_tensor(np.flatnonzero(self.solver.mj_model.geom_bodyid == mj_body), device=dev)
+        first_env_of = [int(np.flatnonzero(self.object_of_env == k)[0]) for k in range(len(self.object_names))]
+        donors = torch.as_tensor(first_env_of, device=dev)
+        bodies = torch.arange(E, device=dev) * self.bodies_per_world + self.object_body
+        geom = {f: wp.to_torch(getattr(m, f)) for f in self._REDRAW_GEOM_FIELDS}
+        body = {f: wp.to_torch(getattr(self.model, f)) for f in self._REDRAW_BODY_FIELDS}
+        for f, v in geom.items():
+            if v.shape[0] != E:
+                raise RuntimeError(
+                    f"HandObjectScene: mjw_model.{f} is not per world ({tuple(v.shape)}); cannot re-draw"
+                )
+        self._redraw = {
+            "slots": slots,
+            "bodies": bodies,
+            "geom": {f: (v, v[donors][:, slots].clone()) for f, v in geom.items()},  # live view, per-object rows
+            "body": {f: (v, v[bodies[donors]].clone()) for f, v in body.items()},
+        }
+
+    def redraw_objects(self, new_object: torch.Tensor) -> None:
+        """Give env e the object ``new_object[e]`` (an index into ``object_names``; -1 keeps its object).
+
+        Call it between steps, before writing the envs' new joint state. Device-only (no host sync)."""
+        import newton
+
+        if self._redraw is None:
+            raise ValueError("HandObjectScene.redraw_objects: build the scene with SceneCfg(redraw_objects=True)")
+        r = self._redraw
+        keep = new_object < 0
+        k = new_object.clamp(min=0).long()
+        slots, bodies = r["slots"], r["bodies"]
+        for live, table in r["geom"].values():
+            rows = live[:, slots]
+            mask = keep.view(-1, *([1] * (rows.dim() - 1)))
+            live[:, slots] = torch.where(mask, rows, table[k])
+        for live, table in r["body"].values():
+            rows = live[bodies]
+            mask = keep.view(-1, *([1] * (rows.dim() - 1)))
+            live[bodies] = torch.where(mask, rows, table[k])
+        self.object_id.copy_(torch.where(keep, self.object_id, new_object.to(self.object_id.dtype)))
+        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def check_capacity(self) -> None:
         """Raise if any world overflowed a contact or constraint buffer in the last step (one host read)."""

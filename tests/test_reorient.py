@@ -8,11 +8,13 @@ import math
 import numpy as np
 import pytest
 import torch
+import warp as wp
 from scipy.spatial.transform import Rotation
 
 from dexrep_warp import localgeo as lg
 from dexrep_warp.tasks import mdp
 from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
+from dexrep_warp.tasks.scene import SceneCfg
 
 OBJECTS = ("009_gelatin_box", "013_apple")  # 1 and 9 convex parts: the worlds differ in mesh-geom count
 E = 4
@@ -183,3 +185,32 @@ def test_scripted_hand_holds_and_rolls_the_object(env):
         rotation[name] = mdp.rotation_distance(sc.body_q[:, sc.object_body, 3:7], start)
     assert (rotation["hold"] < 0.1).all(), rotation
     assert rotation["roll"].mean() > max(0.1, 3 * rotation["hold"].mean()), rotation
+
+
+def test_redrawn_objects_simulate_like_worlds_built_with_them(encoder_path):
+    """redraw_objects: envs 0 and 1 exchange objects (gelatin box <-> apple). Their MuJoCo geoms, masses and
+    DexRep object ids follow, and from the same state they move exactly like the worlds built with that object."""
+    env = make_env(encoder_path, seed=3, scene=SceneCfg(redraw_objects=True))
+    sc = env.scene
+    assert sc.object_of_env.tolist() == [0, 1, 0, 1]  # as built (round-robin)
+    sc.redraw_objects(torch.tensor([0, 1, 0, 1]))  # the construction's reset drew objects at random: undo that
+    dataid = wp.to_torch(sc.solver.mjw_model.geom_dataid)
+    mass = wp.to_torch(sc.model.body_mass).view(E, -1)[:, sc.object_body]
+    dataid_before, mass_before = dataid.clone(), mass.clone()
+    sc.redraw_objects(torch.tensor([1, 0, -1, -1]))
+    assert sc.object_id.tolist() == [1, 0, 0, 1]
+    for e, twin in ((0, 3), (1, 2), (2, 2), (3, 3)):  # twin: a world built with env e's current object
+        assert torch.equal(dataid[e], dataid_before[twin]) and mass[e] == mass_before[twin]
+    # same hand and object state in env e and its twin, then 40 physics steps with the same targets
+    q = sc.joint_q.clone()
+    q[0], q[1] = q[3], q[2]
+    sc.joint_q.copy_(q)
+    sc.joint_qd.zero_()
+    sc.joint_target_q.copy_(q)
+    sc.reset_worlds(torch.ones(E, dtype=torch.bool))
+    for _ in range(40):
+        sc.simulate()
+    pose = sc.body_q[:, sc.object_body]
+    assert (pose[3, 2] - q[3, sc.object_q_start + 2]).abs() > 1e-3  # it moved (fell onto the palm)
+    torch.testing.assert_close(pose[0], pose[3], atol=1e-5, rtol=0)
+    torch.testing.assert_close(pose[1], pose[2], atol=1e-5, rtol=0)

@@ -5,7 +5,8 @@
 Per env count, in one process on one card (CUDA events, median of --reps control steps after warm-up):
   mjwarp     raw mujoco_warp.step on the scene's own Model/Data, `substeps` per control step (the floor)
   physics    Newton SolverMuJoCo, the env's CUDA graph (targets -> substeps)
-  env        the full env step: physics + rewards + resets + DexRep (cached Local-Geo) + observations
+  env        the full env step: physics + rewards + resets (objects re-drawn) + DexRep (cached Local-Geo) + obs
+  env[objects fixed]  the same with each env's object kept for the run (no re-draw at reset)
   env+policy the env step plus DexRep actor inference on its observations
   env[per_step] the full env step with the authors' per-step Local-Geo encoder (bf16)
 and the peak GPU memory. Writes bench_env.json (records: name, card, commit, envs, value, unit) and .md.
@@ -117,6 +118,10 @@ def main(argv=None):
             env.step(actions)
 
         ms_env = time_steps(env_step, args.reps)
+        redraw = env.cfg.scene.redraw_objects
+        env.cfg.scene.redraw_objects = not redraw  # the other object assignment, same env
+        ms_env_other = time_steps(env_step, args.reps)
+        env.cfg.scene.redraw_objects = redraw
         cfg = reorient_ppo("paper", "dexrep")
         obs = env.get_observations()
         actor_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
@@ -135,8 +140,9 @@ def main(argv=None):
         env.localgeo = cached
         peak = torch.cuda.max_memory_allocated() / 2**30
         unstable = int(env._unstable_total)
-        stages = [("mjwarp", ms_raw), ("physics", ms_phys), ("env", ms_env), ("env+policy", ms_pol),
-                  ("env[per_step bf16]", ms_env_ps)]  # fmt: skip
+        other = "env[objects fixed]" if redraw else "env[objects re-drawn]"
+        stages = [("mjwarp", ms_raw), ("physics", ms_phys), ("env", ms_env), (other, ms_env_other),
+                  ("env+policy", ms_pol), ("env[per_step bf16]", ms_env_ps)]  # fmt: skip
         for name, ms in stages:
             rate = E / (ms * 1e-3)
             rows.append((E, name, ms, rate))
