@@ -119,8 +119,8 @@ def emd_sinkhorn(a: torch.Tensor, b: torch.Tensor, epsilon: float = 3e-3, iterat
 
     Entropic optimal transport (log-domain Sinkhorn) with uniform weights approximates the exact one-to-one
     assignment; ``tests/test_localgeo.py`` measures its error against scipy's exact assignment. The
-    potentials are iterated without autograd and the gradient flows through the cost of the final plan
-    (the envelope theorem), which keeps backward to one N x N pass instead of one per iteration.
+    plan is found without autograd and held fixed, so the gradient is the plan-weighted cost gradient (the
+    envelope theorem), which keeps backward to one N x N pass instead of one per iteration.
     """
     if a.shape != b.shape:
         raise ValueError(f"emd_sinkhorn: clouds must have the same shape, got {tuple(a.shape)} and {tuple(b.shape)}")
@@ -134,8 +134,8 @@ def emd_sinkhorn(a: torch.Tensor, b: torch.Tensor, epsilon: float = 3e-3, iterat
         for _ in range(iterations):
             f = -torch.logsumexp(g[:, None, :] - c, dim=2) - log_w
             g = -torch.logsumexp(f[:, :, None] - c, dim=1) - log_w
-    plan = torch.exp(f[:, :, None] + g[:, None, :] - cost / epsilon + 2 * log_w)
-    return (plan * cost).sum(dim=(1, 2))
+        plan = torch.exp(f[:, :, None] + g[:, None, :] - c + 2 * log_w)
+    return (plan * cost).sum(dim=(1, 2))  # d/d cost = plan: the plan is held fixed
 
 
 def feature_transform_regularizer(t: torch.Tensor) -> torch.Tensor:

@@ -73,6 +73,21 @@ def test_sinkhorn_emd_against_exact_assignment(rng):
     assert lg.emd_sinkhorn(same, same).item() < 0.02
 
 
+def test_sinkhorn_emd_gradient_matches_the_exact_assignment(rng):
+    """d EMD / d a of the entropic EMD vs the exact matching's gradient, (a_i - b_s(i)) / |a_i - b_s(i)| / N."""
+    for _ in range(3):
+        a = lg.normalize_cloud(torch.tensor(rng.normal(size=(1, 64, 3)))).requires_grad_(True)
+        b = lg.normalize_cloud(torch.tensor(rng.normal(size=(1, 64, 3)) * [1.0, 0.5, 0.2]))
+        lg.emd_sinkhorn(a, b).sum().backward()
+        rows, cols = linear_sum_assignment(cdist(a[0].detach().numpy(), b[0].numpy()))
+        d = a[0].detach().numpy()[rows] - b[0].numpy()[cols]
+        exact = d / np.linalg.norm(d, axis=1, keepdims=True) / len(rows)
+        got = a.grad[0].numpy()[rows]
+        cosine = (got * exact).sum() / (np.linalg.norm(got) * np.linalg.norm(exact))
+        assert cosine > 0.95, cosine
+        assert np.linalg.norm(got) == pytest.approx(np.linalg.norm(exact), rel=0.1)
+
+
 def test_pretraining_loss_backpropagates(rng):
     torch.manual_seed(0)
     model = lg.PointNetAutoencoder(num_points=64, num_classes=5)
