@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -67,7 +70,7 @@ def test_sinkhorn_emd_against_exact_assignment(rng):
         exact = cost[rows, cols].mean()
         approx = lg.emd_sinkhorn(a, b).item()
         errors.append(abs(approx - exact) / exact)
-    # measured over fresh seeds: 0.1-1.2 % with the defaults (epsilon 3e-3 on unit-radius clouds, 200 iterations)
+    # measured: 0.1-1.2 % with epsilon 3e-3 and 200 fixed iterations; 60 annealed iterations gave <= 0.4 % on 8 clouds
     assert max(errors) < 0.02, errors
     same = lg.normalize_cloud(torch.tensor(rng.normal(size=(1, 64, 3))))
     assert lg.emd_sinkhorn(same, same).item() < 0.02
@@ -189,3 +192,30 @@ def test_cached_and_per_step_modes_feed_the_gather(encoder, rng):
     assert not torch.allclose(per_step(pose, ids), cached().view(3, 64, -1)[ids], atol=1e-3)
     with pytest.raises(ValueError, match="mode='dense'"):
         lg.LocalGeoFeatures(encoder, clouds, "dense")
+
+
+REFERENCE = Path(__file__).parent / "data" / "localgeo_shipped_reference.npz"
+
+
+def reference_cloud() -> torch.Tensor:
+    """128 points on a squashed Fibonacci sphere: fixed input for the shipped encoder's stored output."""
+    i = np.arange(128) + 0.5
+    z = 1 - 2 * i / 128
+    r, phi = np.sqrt(1 - z * z), np.pi * (1 + 5**0.5) * i
+    return torch.tensor(np.stack([r * np.cos(phi), 0.6 * r * np.sin(phi), 0.8 * z], -1)[None], dtype=torch.float32)
+
+
+def test_shipped_weights_load_and_reproduce_their_stored_output():
+    """The shipped encoder loads and gives the per-point features stored beside it when it was trained.
+
+    After re-training: DEXREP_WRITE_REFERENCE=1 python -m pytest tests/test_localgeo.py -k stored
+    """
+    encoder, meta = lg.load_encoder(lg.SHIPPED_ENCODER)
+    assert meta.get("heldout_chamfer") is not None and meta.get("used")
+    with torch.no_grad():
+        features = encoder.point_features(reference_cloud())[0].numpy()
+    assert features.shape == (128, 64) and np.isfinite(features).all()
+    if os.environ.get("DEXREP_WRITE_REFERENCE"):
+        REFERENCE.parent.mkdir(exist_ok=True)
+        np.savez_compressed(REFERENCE, features=features)
+    np.testing.assert_allclose(features, np.load(REFERENCE)["features"], rtol=1e-4, atol=1e-5)
