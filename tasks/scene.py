@@ -59,7 +59,7 @@ class SceneCfg:
     hand: str = "shadow_hand"
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
-    spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn, from the palm body origin
+    spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn from the palm origin, world axes
     # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); costs a
     # recomputation of MuJoCo's derived constants over all worlds every step (bench_env measures both)
     redraw_objects: bool = True
@@ -217,19 +217,21 @@ class HandObjectScene:
         return torch.device(wp.device_to_torch(self.model.device))
 
     def _configure_drives(self, hand) -> None:
-        """Actuator gains (kd as the actuator's damping, as Isaac Lab does), armature and friction."""
+        """Actuator gains (kd as the actuator's damping, as Isaac Lab does), armature and friction.
+
+        An actuated DOF's passive damping moves into its actuator's kd; the unactuated coupled distal joints
+        keep the model's passive damping."""
         d = self.cfg.drive
         ke = np.asarray(hand.joint_target_ke, dtype=np.float64)
         for k in range(hand.joint_dof_count):
-            if ke[k] == 0.0:  # unactuated (the coupled distal joints): no drive
+            hand.joint_armature[k] = d.armature
+            hand.joint_friction[k] = d.friction
+            if ke[k] == 0.0:  # unactuated
                 continue
             wrist = any(w in self._dof_joint_label(hand, k) for w in WRIST_JOINTS)
             hand.joint_target_ke[k] = d.wrist_stiffness if wrist else d.finger_stiffness
             hand.joint_target_kd[k] = d.wrist_damping if wrist else d.finger_damping
-        for k in range(hand.joint_dof_count):
-            hand.joint_armature[k] = d.armature
-            hand.joint_friction[k] = d.friction
-            hand.joint_damping[k] = 0.0  # the damping lives in the actuators now
+            hand.joint_damping[k] = 0.0
 
     @staticmethod
     def _dof_joint_label(hand, dof: int) -> str:
