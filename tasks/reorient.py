@@ -112,7 +112,6 @@ class ReorientEnv:
         self.actions = torch.zeros(E, self.num_actions, device=dev)
         self.successes = torch.zeros(E, device=dev)  # this episode
         self.consecutive_successes = torch.zeros(E, device=dev)
-        self._episode_reward = torch.zeros(E, device=dev)
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
         self._episode_stats = {k: torch.zeros((), device=dev) for k in ("success_rate", "successes_per_episode",
                                                                        "fall_rate")}  # fmt: skip
@@ -162,7 +161,6 @@ class ReorientEnv:
         zero = torch.zeros((), device=self.device)
         self.episode_length_buf.copy_(torch.where(mask, 0, self.episode_length_buf))
         self.successes.copy_(torch.where(mask, zero, self.successes))
-        self._episode_reward.copy_(torch.where(mask, zero, self._episode_reward))
 
     def _actions_of(self, hand_q: torch.Tensor) -> torch.Tensor:
         """The actions whose targets are this hand pose (so last_actions is consistent after a reset)."""
@@ -216,7 +214,6 @@ class ReorientEnv:
         self.goal_quat.copy_(
             torch.where(success[:, None], mdp.random_quat(self.num_envs, self._gen, self.device), self.goal_quat)
         )
-        self._episode_reward += reward
         time_out = self.episode_length_buf >= self.max_episode_length
         fell = r["fell"] & ~unstable
         done = fell | time_out | unstable
