@@ -62,7 +62,7 @@ def test_unknown_task_and_override_are_clear_errors():
 def test_eval_and_curves(trained, tmp_path):
     log_dir, encoder = trained
     eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
-                      "--device", "cpu", "--out", str(tmp_path), "--set", "episode_length=20",
+                      "--device", "cpu", "--out", str(tmp_path), "--video", "--set", "episode_length=20",
                       f"localgeo_encoder='{encoder}'"])  # fmt: skip
     result = json.loads((tmp_path / "eval.json").read_text())
     summary = result["splits"]["test"]["summary"]
@@ -70,6 +70,6 @@ def test_eval_and_curves(trained, tmp_path):
     assert 0.0 <= summary["success_rate"] <= 1.0
     assert len(result["splits"]["test"]["objects"]) == 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
-    pytest.importorskip("matplotlib")
+    assert (tmp_path / "rollout_test.gif").stat().st_size > 10000
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])
     assert (tmp_path / "curves.png").stat().st_size > 1000

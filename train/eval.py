@@ -5,7 +5,8 @@
 Deterministic policy (the mean action), one episode per env, ``--episodes_per_object`` envs per object
 (objects are assigned to envs round-robin). Per object and per split: success rate (final rotation
 distance < 0.1 rad), successes per episode (goals reached, each re-drawn in place) and mean episode
-reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out).
+reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out); --video
+adds rollout_<split>.gif, a 3-D point rendering of env 0's first 300 steps.
 """
 
 from __future__ import annotations
@@ -15,13 +16,47 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
+
+from dexrep_warp.tasks import mdp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import apply_overrides  # noqa: E402
 
 
-def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int):
+def write_rollout_gif(frames: list[dict], clouds: list, path: Path, fps: int = 30) -> None:
+    """A 3-D point rendering of one env's rollout: hand bodies (blue), the object's DexRep cloud (orange) and
+    the goal orientation as a frame of three axes at the object's position (dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from scipy.spatial.transform import Rotation
+
+    fig = plt.figure(figsize=(5, 5))
+    ax = fig.add_subplot(projection="3d")
+    center = frames[0]["object"][:3]
+
+    def draw(i):
+        f = frames[i]
+        ax.cla()
+        pts = Rotation.from_quat(f["object"][3:]).apply(clouds[f["object_id"]][::8]) + f["object"][:3]
+        ax.scatter(*f["hand"].T, s=18, c="tab:blue")
+        ax.scatter(*pts.T, s=2, c="tab:orange")
+        for axis in Rotation.from_quat(f["goal"]).as_matrix().T:
+            ax.plot(*np.stack([f["object"][:3], f["object"][:3] + 0.06 * axis]).T, "k--", lw=1)
+        for k, set_lim in enumerate((ax.set_xlim, ax.set_ylim, ax.set_zlim)):
+            set_lim(center[k] - 0.12, center[k] + 0.12)
+        ax.set_title(f"step {i}   rotation to goal {f['theta']:.2f} rad")
+
+    FuncAnimation(fig, draw, frames=len(frames)).save(str(path), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+
+
+def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
+                   video: Path | None = None, video_steps: int = 300):  # fmt: skip
     from rsl_rl.runners import OnPolicyRunner
 
     from dexrep_warp.assets import manifest as mf
@@ -44,6 +79,7 @@ def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_obje
     ep_reward = torch.zeros(E, device=env.device)
     obs = env.get_observations()
     tol = env.cfg.reward.success_tolerance
+    frames = []
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
             actions = policy(obs)
@@ -58,10 +94,24 @@ def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_obje
             success = torch.where(now, theta_ok.float(), success)
             goals = torch.where(now, successes_before + env.last_step_success.float(), goals)
             finished |= done
+            if video is not None and step < video_steps:
+                sc = env.scene
+                frames.append({
+                    "hand": sc.body_q[0, : len(sc.hand_body_names) - 1, :3].cpu().numpy(),  # without floor0
+                    "object": sc.body_q[0, sc.object_body].cpu().numpy(),
+                    "object_id": int(sc.object_id[0]),
+                    "goal": env.goal_quat[0].cpu().numpy(),
+                    "theta": float(mdp.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0]),
+                })  # fmt: skip
             if step % 100 == 0:
                 print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
             if bool(finished.all()):
                 break
+    if video is not None:
+        points = env.clouds.points.numpy()
+        clouds = [points[s : s + c] for s, c in zip(env.clouds.starts_host, env.clouds.counts_host)]
+        write_rollout_gif(frames, clouds, video)
+        print(f"  wrote {video}")
     ids = env.scene.object_id.long()
     rows = []
     for k, name in enumerate(names):
@@ -90,6 +140,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1000, help="eval seed (spawn poses and goals)")
     ap.add_argument("--out", default=None, help="folder for eval.json / eval.md (default: the checkpoint's)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
+    ap.add_argument("--video", action="store_true", help="also write rollout_<split>.gif of env 0 (300 steps)")
     args = ap.parse_args(argv)
     ckpt = Path(args.checkpoint)
     cfg_path = ckpt.parent / "run_config.json"
@@ -103,11 +154,13 @@ def main(argv=None):
     task_env_cfg = task.env_cfg
     task = task.__class__(lambda: apply_overrides(task_env_cfg(), args.set), task.env, task.agent)
     results = {"checkpoint": str(ckpt), "obs": run_config["obs"], "task": run_config["task"], "splits": {}}
-    for split in args.splits.split(","):
-        summary, rows = evaluate_split(task, run_config, str(ckpt), split, args.episodes_per_object, device, args.seed)
-        results["splits"][split] = {"summary": summary, "objects": rows}
     out = Path(args.out or ckpt.parent)
     out.mkdir(parents=True, exist_ok=True)
+    for split in args.splits.split(","):
+        video = out / f"rollout_{split}.gif" if args.video else None
+        summary, rows = evaluate_split(task, run_config, str(ckpt), split, args.episodes_per_object, device,
+                                       args.seed, video)  # fmt: skip
+        results["splits"][split] = {"summary": summary, "objects": rows}
     (out / "eval.json").write_text(json.dumps(results, indent=1))
     lines = [f"# {run_config['task']} / {run_config['obs']}: {ckpt.name}", "",
              "| split | objects | episodes | success % | successes / episode | mean reward |",
