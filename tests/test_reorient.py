@@ -214,3 +214,19 @@ def test_redrawn_objects_simulate_like_worlds_built_with_them(encoder_path):
     assert (pose[3, 2] - q[3, sc.object_q_start + 2]).abs() > 1e-3  # it moved (fell onto the palm)
     torch.testing.assert_close(pose[0], pose[3], atol=1e-5, rtol=0)
     torch.testing.assert_close(pose[1], pose[2], atol=1e-5, rtol=0)
+
+
+def test_per_step_local_geo_mode_feeds_the_observation(env, rng):
+    """The authors' per-step encoder (world-frame clouds) through the same gather: finite, and different
+    from the cached rows unless the object happens to be unrotated."""
+    cached = env.localgeo
+    try:
+        env.localgeo = lg.LocalGeoFeatures(cached.encoder, env.clouds, mode="per_step", chunk=2)
+        obs_step, _, _, _ = env.step(random_actions(rng))
+        per_step = obs_step["localgeo"].clone()
+        env.localgeo = cached
+        env._compute_features()  # the same state, cached rows
+        assert torch.isfinite(per_step).all() and per_step.abs().sum() > 0
+        assert (per_step - torch.clamp(wp.to_torch(env.dexrep.local_geo), -5, 5)).abs().max() > 1e-3
+    finally:
+        env.localgeo = cached
