@@ -75,14 +75,19 @@ def main(argv=None):
     from dexrep_warp.tasks import get_task
 
     task = get_task(args.task)
+    cpu_fallback = False
     if args.device is None:
         args.device = "cuda:0" if torch.cuda.is_available() else "cpu"
         if args.device == "cpu":
-            print("run.py: no GPU found -- running a small CPU configuration (4 envs, 2 iterations); "
-                  "pass --device cpu --num_envs N to choose yourself")  # fmt: skip
-            args.num_envs = args.num_envs or 4
+            print("run.py: no GPU found -- running a small CPU configuration (4 envs, 4 objects, 2 iterations) "
+                  "instead; pass --device cpu --num_envs N to choose yourself")  # fmt: skip
+            args.num_envs, cpu_fallback = 4, True
             args.max_iterations = min(args.max_iterations, 2)
     env_cfg = task.env_cfg()
+    if cpu_fallback and getattr(env_cfg, "objects", "") is None:  # as many objects of the split as envs
+        from dexrep_warp.assets import manifest as mf
+
+        env_cfg.objects = tuple(mf.split_objects(args.task, env_cfg.split)[: args.num_envs])
     env_cfg.device, env_cfg.seed, env_cfg.obs = args.device, args.seed, args.obs
     if args.num_envs:
         env_cfg.num_envs = args.num_envs
