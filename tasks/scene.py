@@ -157,6 +157,8 @@ class HandObjectScene:
         self.object_of_env = np.arange(num_envs) % len(object_names)
         for e in range(num_envs):
             scene.add_world(templates[self.object_of_env[e]])
+            if (e + 1) % 2048 == 0 and e + 1 < num_envs:
+                progress(f"  {e + 1} / {num_envs} worlds")
         self.model = scene.finalize(device=device)
         progress("creating SolverMuJoCo (compiles mujoco_warp kernels on first use)")
         s = cfg.solver
