@@ -7,8 +7,8 @@
 
 Without a GPU it falls back to a small CPU configuration (4 envs, 2 iterations) and says so. Logs go to
 --log_dir (TensorBoard curves, checkpoints every save_interval iterations, run_config.json); at the end
-the policy is exported to TorchScript and ONNX with its encoders, and the exports are checked against the
-live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
+the policy is exported to TorchScript and ONNX with its encoders, and the TorchScript export is checked
+against the live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
 """
 
 from __future__ import annotations
