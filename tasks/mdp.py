@@ -9,6 +9,8 @@ import math
 
 import torch
 
+from dexrep_warp.localgeo import quat_rotate  # noqa: F401  (re-exported: the task terms' rotation)
+
 
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     ax, ay, az, aw = a.unbind(-1)
@@ -26,13 +28,6 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 def quat_conjugate(q: torch.Tensor) -> torch.Tensor:
     return torch.cat((-q[..., :3], q[..., 3:]), dim=-1)
-
-
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
-    xyz, w = q[..., :3], q[..., 3:]
-    t = 2.0 * torch.linalg.cross(xyz, v, dim=-1)
-    return v + w * t + torch.linalg.cross(xyz, t, dim=-1)
 
 
 def random_quat(n: int, generator: torch.Generator, device) -> torch.Tensor:

@@ -26,22 +26,13 @@ import torch
 import warp as wp
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "train"))
+from bench_dexrep import time_cuda  # noqa: E402
 
 
-def time_steps(fn, reps: int, warmup: int = 5) -> float:
-    """Median ms per call with CUDA events (each call timed on its own)."""
-    for _ in range(warmup):
-        fn()
-    torch.cuda.synchronize()
-    times = []
-    for _ in range(reps):
-        a, b = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        a.record()
-        fn()
-        b.record()
-        b.synchronize()
-        times.append(a.elapsed_time(b))
-    return statistics.median(times)
+def time_steps(fn, reps: int) -> float:
+    """Median ms per call (CUDA events on the current stream, after 5 warm-up calls)."""
+    return statistics.median(time_cuda(fn, reps, warmup=5))
 
 
 def main(argv=None):

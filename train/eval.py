@@ -103,10 +103,10 @@ def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_obje
                     "goal": env.goal_quat[0].cpu().numpy(),
                     "theta": float(mdp.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0]),
                 })  # fmt: skip
-            if step % 100 == 0:
+            if step % 100 == 0:  # one host read per 100 steps
                 print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
-            if bool(finished.all()):
-                break
+                if bool(finished.all()):
+                    break
     if video is not None:
         points = env.clouds.points.numpy()
         clouds = [points[s : s + c] for s, c in zip(env.clouds.starts_host, env.clouds.counts_host)]
