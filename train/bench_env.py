@@ -20,6 +20,7 @@ import os
 import statistics
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import torch
@@ -90,28 +91,54 @@ def main(argv=None):
             for _ in range(substeps):
                 mjw.step(m, d)
 
-        raw()
-        with wp.ScopedCapture() as cap:
-            raw()
-        raw_graph = cap.graph
-        ms_raw = time_steps(lambda: wp.capture_launch(raw_graph), args.reps)
+        results = {}
+
+        def stage(name, fn, reps=args.reps):
+            """Time one stage and report it at once, so that a later stage's failure keeps the earlier figures."""
+            try:
+                ms = time_steps(fn, reps)
+            except Exception as e:  # record it and go on with the next stage
+                traceback.print_exc()
+                print(f"[{E} envs] {name}: FAILED: {type(e).__name__}: {e}", flush=True)
+                records.append({"name": f"failed[{name}]", "card": card, "commit": args.commit, "envs": E,
+                                "error": f"{type(e).__name__}: {e}"})  # fmt: skip
+                return
+            rate = E / (ms * 1e-3)
+            results[name] = ms
+            rows.append((E, name, ms, rate))
+            print(f"[{E} envs] {name:20s} {ms:8.3f} ms/step  {rate:12,.0f} env-steps/s", flush=True)
+            record(f"env_step_ms[{name}]", E, ms, "ms")
+            record(f"env_steps_per_s[{name}]", E, rate, "env-steps/s")
+            (out / "bench_env.json").write_text(json.dumps(records, indent=1))
+
+        raw_graph = []  # captured on the first (warm-up) call, inside the timed stage's error handling
+
+        def raw_captured():
+            if not raw_graph:
+                raw()
+                with wp.ScopedCapture() as cap:
+                    raw()
+                raw_graph.append(cap.graph)
+            wp.capture_launch(raw_graph[0])
+
+        stage("mjwarp", raw_captured)
 
         def physics():
             random_actions()
             sc.set_targets(sc.actuator_lower + 0.5 * (actions + 1) * (sc.actuator_upper - sc.actuator_lower))
             sc.simulate()
 
-        ms_phys = time_steps(physics, args.reps)
+        stage("physics", physics)
         env.reset()
 
         def env_step():
             random_actions()
             env.step(actions)
 
-        ms_env = time_steps(env_step, args.reps)
+        stage("env", env_step)
         redraw = env.cfg.scene.redraw_objects
         env.cfg.scene.redraw_objects = not redraw  # the other object assignment, same env
-        ms_env_other = time_steps(env_step, args.reps)
+        stage("env[objects fixed]" if redraw else "env[objects re-drawn]", env_step)
         env.cfg.scene.redraw_objects = redraw
         cfg = reorient_ppo("paper", "dexrep")
         obs = env.get_observations()
@@ -123,37 +150,32 @@ def main(argv=None):
             a = actor(env.get_observations(), stochastic_output=True)
             env.step(a)
 
-        ms_pol = time_steps(env_policy, args.reps)
+        stage("env+policy", env_policy)
         per_step = lg.LocalGeoFeatures(env.localgeo.encoder, env.clouds, mode="per_step", chunk=2048,
                                        dtype=torch.bfloat16)  # fmt: skip
         cached, env.localgeo = env.localgeo, per_step
-        ms_env_ps = time_steps(env_step, max(10, args.reps // 5))
+        stage("env[per_step bf16]", env_step, max(10, args.reps // 5))
         env.localgeo = cached
         peak = torch.cuda.max_memory_allocated() / 2**30
         unstable = int(env._unstable_total)
-        other = "env[objects fixed]" if redraw else "env[objects re-drawn]"
-        stages = [("mjwarp", ms_raw), ("physics", ms_phys), ("env", ms_env), (other, ms_env_other),
-                  ("env+policy", ms_pol), ("env[per_step bf16]", ms_env_ps)]  # fmt: skip
-        for name, ms in stages:
-            rate = E / (ms * 1e-3)
-            rows.append((E, name, ms, rate))
-            print(f"[{E} envs] {name:20s} {ms:8.3f} ms/step  {rate:12,.0f} env-steps/s", flush=True)
-            record(f"env_step_ms[{name}]", E, ms, "ms")
-            record(f"env_steps_per_s[{name}]", E, rate, "env-steps/s")
-        ratio = ms_phys / ms_env
-        print(f"[{E} envs] env/physics throughput ratio {ratio:.3f}; peak torch memory {peak:.1f} GiB; "
-              f"unstable resets {unstable}", flush=True)  # fmt: skip
-        record("env_vs_physics_throughput", E, ratio, "ratio")
+        if "physics" in results and "env" in results:
+            ratio = results["physics"] / results["env"]
+            print(f"[{E} envs] env/physics throughput ratio {ratio:.3f}", flush=True)
+            record("env_vs_physics_throughput", E, ratio, "ratio")
+        print(f"[{E} envs] peak torch memory {peak:.1f} GiB; unstable resets {unstable}", flush=True)
         record("peak_torch_memory", E, peak, "GiB")
         record("build_time", E, build_s, "s")
+        record("unstable_resets", E, unstable, "count")
         torch.cuda.set_stream(torch.cuda.default_stream())
 
     for E in [int(x) for x in args.num_envs.split(",")]:
         try:
             bench_one(E)
-        except RuntimeError as e:  # e.g. contact capacity: record it and go on with the next size
-            print(f"[{E} envs] FAILED: {e}", flush=True)
-            records.append({"name": "failed", "card": card, "commit": args.commit, "envs": E, "error": str(e)})
+        except Exception as e:  # e.g. contact capacity: record it and go on with the next size
+            traceback.print_exc()
+            print(f"[{E} envs] FAILED: {type(e).__name__}: {e}", flush=True)
+            records.append({"name": "failed", "card": card, "commit": args.commit, "envs": E,
+                            "error": f"{type(e).__name__}: {e}"})  # fmt: skip
             torch.cuda.set_stream(torch.cuda.default_stream())
         (out / "bench_env.json").write_text(json.dumps(records, indent=1))
 
