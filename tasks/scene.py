@@ -279,12 +279,12 @@ class HandObjectScene:
 
     # ------------------------------------------------------------------------ objects re-drawn at reset
     # MuJoCo Warp keeps the mesh catalogue of every object (each is in some world since the round-robin
-    # build) and per-world geom slots; a world changes object by taking another world's slot rows
-    # (geom_dataid, size, bounds, pose, friction) and the object body's mass, COM and inertia, then MuJoCo's
-    # derived constants are recomputed (notify BODY_INERTIAL_PROPERTIES: set_const over all worlds).
-    # Newton's own shape arrays keep the build-time object: fine with MuJoCo's contacts, which this scene uses.
-    _REDRAW_GEOM_FIELDS = ("geom_dataid", "geom_size", "geom_aabb", "geom_rbound", "geom_pos", "geom_quat",
-                           "geom_friction")  # fmt: skip
+    # build) and per-world model rows. All worlds hold the same hand, so each per-world row that differs between
+    # objects (geoms: mesh id, size, bounds, pose, friction; bodies: mass, inertia, subtree mass, inverse weight;
+    # DOFs: inverse weight) is a function of the object alone: a world changes object by taking the rows of a world
+    # built with it -- MuJoCo's derived constants included, so no set_const (hundreds of launches) per reset.
+    # Newton's body mass arrays follow too (a later notify_model_changed stays consistent); Newton's shape arrays
+    # keep the build-time object: fine with MuJoCo's contacts, which this scene uses.
     _REDRAW_BODY_FIELDS = ("body_mass", "body_inv_mass", "body_com", "body_inertia", "body_inv_inertia")
 
     def _init_redraw(self) -> None:
@@ -292,47 +292,49 @@ class HandObjectScene:
         E, dev = self.num_envs, self.torch_device
         if m.geom_dataid.shape[0] == 1:  # every world has the same meshes: give each world its own row
             m.geom_dataid = wp.array(np.tile(m.geom_dataid.numpy(), (E, 1)), dtype=wp.int32, device=self.model.device)
-        mj_body = int(np.flatnonzero(self.solver.mjc_body_to_newton.numpy()[0] == self.object_body)[0])
-        slots = torch.as_tensor(np.flatnonzero(self.solver.mj_model.geom_bodyid == mj_body), device=dev)
         first_env_of = [int(np.flatnonzero(self.object_of_env == k)[0]) for k in range(len(self.object_names))]
         donors = torch.as_tensor(first_env_of, device=dev)
+        # per-world arrays: (worlds, elements, ...) with the element count their prefix names
+        counts = {"geom_": m.ngeom, "body_": m.nbody, "dof_": m.nv, "jnt_": m.njnt, "actuator_": m.nu,
+                  "tendon_": m.ntendon, "site_": m.nsite, "eq_": m.neq, "pair_": m.npair, "qpos": m.nq}  # fmt: skip
+        copied = ("geom_", "body_", "dof_")
+        rows = {}
+        for name in sorted(dir(m)):
+            arr = getattr(m, name, None)
+            prefix = next((p for p in counts if name.startswith(p)), None)
+            if prefix is None or not isinstance(arr, wp.array) or arr.ndim < 2 or arr.shape[:2] != (E, counts[prefix]):
+                continue
+            live = wp.to_torch(arr)
+            per_object = live[donors].clone()
+            if torch.equal(per_object, per_object[:1].expand_as(per_object)):
+                continue  # the same for every object
+            if prefix not in copied:
+                raise RuntimeError(f"HandObjectScene: mjw_model.{name} differs between objects; cannot re-draw them")
+            rows[name] = (live, per_object)
         bodies = torch.arange(E, device=dev) * self.bodies_per_world + self.object_body
-        geom = {f: wp.to_torch(getattr(m, f)) for f in self._REDRAW_GEOM_FIELDS}
         body = {f: wp.to_torch(getattr(self.model, f)) for f in self._REDRAW_BODY_FIELDS}
-        for f, v in geom.items():
-            if v.shape[0] != E:
-                raise RuntimeError(
-                    f"HandObjectScene: mjw_model.{f} is not per world ({tuple(v.shape)}); cannot re-draw"
-                )
         self._redraw = {
-            "slots": slots,
+            "mujoco": rows,  # name -> (live (E, n, ...) view, per-object rows)
             "bodies": bodies,
-            "geom": {f: (v, v[donors][:, slots].clone()) for f, v in geom.items()},  # live view, per-object rows
-            "body": {f: (v, v[bodies[donors]].clone()) for f, v in body.items()},
+            "newton": {f: (v, v[bodies[donors]].clone()) for f, v in body.items()},
         }
 
     def redraw_objects(self, new_object: torch.Tensor) -> None:
         """Give env e the object ``new_object[e]`` (an index into ``object_names``; -1 keeps its object).
 
         Call it between steps, before writing the envs' new joint state. Device-only (no host sync)."""
-        import newton
-
         if self._redraw is None:
             raise ValueError("HandObjectScene.redraw_objects: build the scene with SceneCfg(redraw_objects=True)")
         r = self._redraw
         keep = new_object < 0
         k = new_object.clamp(min=0).long()
-        slots, bodies = r["slots"], r["bodies"]
-        for live, table in r["geom"].values():
-            rows = live[:, slots]
-            mask = keep.view(-1, *([1] * (rows.dim() - 1)))
-            live[:, slots] = torch.where(mask, rows, table[k])
-        for live, table in r["body"].values():
+        for live, per_object in r["mujoco"].values():
+            live.copy_(torch.where(keep.view(-1, *([1] * (live.dim() - 1))), live, per_object[k]))
+        bodies = r["bodies"]
+        for live, per_object in r["newton"].values():
             rows = live[bodies]
-            mask = keep.view(-1, *([1] * (rows.dim() - 1)))
-            live[bodies] = torch.where(mask, rows, table[k])
+            live[bodies] = torch.where(keep.view(-1, *([1] * (rows.dim() - 1))), rows, per_object[k])
         self.object_id.copy_(torch.where(keep, self.object_id, new_object.to(self.object_id.dtype)))
-        self.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
 
     def check_capacity(self) -> None:
         """Raise if any world overflowed a contact or constraint buffer in the last step (one host read)."""

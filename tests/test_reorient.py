@@ -188,19 +188,25 @@ def test_scripted_hand_holds_and_rolls_the_object(env):
 
 
 def test_redrawn_objects_simulate_like_worlds_built_with_them(encoder_path):
-    """redraw_objects: envs 0 and 1 exchange objects (gelatin box <-> apple). Their MuJoCo geoms, masses and
-    DexRep object ids follow, and from the same state they move exactly like the worlds built with that object."""
+    """redraw_objects: envs 0 and 1 exchange objects (gelatin box <-> apple). Every per-world MuJoCo model row
+    (geoms, masses, derived constants), Newton's masses and the DexRep object ids follow, and from the same state
+    they move exactly like the worlds built with that object."""
     env = make_env(encoder_path, seed=3, scene=SceneCfg(redraw_objects=True))
     sc = env.scene
     assert sc.object_of_env.tolist() == [0, 1, 0, 1]  # as built (round-robin)
     sc.redraw_objects(torch.tensor([0, 1, 0, 1]))  # the construction's reset drew objects at random: undo that
-    dataid = wp.to_torch(sc.solver.mjw_model.geom_dataid)
+    m = sc.solver.mjw_model
+    per_world = {n: a for n in dir(m) if isinstance(a := getattr(m, n, None), wp.array) and a.ndim and a.shape[0] == E}
+    as_built = {n: a.numpy().copy() for n, a in per_world.items()}
+    assert not np.array_equal(as_built["body_invweight0"][0], as_built["body_invweight0"][1])  # derived constants
     mass = wp.to_torch(sc.model.body_mass).view(E, -1)[:, sc.object_body]
-    dataid_before, mass_before = dataid.clone(), mass.clone()
+    mass_before = mass.clone()
     sc.redraw_objects(torch.tensor([1, 0, -1, -1]))
     assert sc.object_id.tolist() == [1, 0, 0, 1]
     for e, twin in ((0, 3), (1, 2), (2, 2), (3, 3)):  # twin: a world built with env e's current object
-        assert torch.equal(dataid[e], dataid_before[twin]) and mass[e] == mass_before[twin]
+        assert mass[e] == mass_before[twin]
+        for name, a in per_world.items():  # every per-world MuJoCo row, derived constants included
+            np.testing.assert_array_equal(a.numpy()[e], as_built[name][twin], err_msg=f"mjw_model.{name}[{e}]")
     # same hand and object state in env e and its twin, then 40 physics steps with the same targets
     q = sc.joint_q.clone()
     q[0], q[1] = q[3], q[2]

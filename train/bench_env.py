@@ -8,6 +8,7 @@ Per env count, in one process on one card (CUDA events, median of --reps control
   env        the full env step: physics + rewards + resets (objects re-drawn) + DexRep (cached Local-Geo) + obs
   env[objects fixed]  the same with each env's object kept for the run (no re-draw at reset)
   env+policy the env step plus DexRep actor inference on its observations
+  redraw_objects[row copy]  the reset's object re-draw alone; notify_model_changed[set_const] what it replaced
   env[per_step] the full env step with the authors' per-step Local-Geo encoder (bf16)
 and the peak GPU memory. Writes bench_env.json (records: name, card, commit, envs, value, unit) and .md.
 """
@@ -47,6 +48,7 @@ def main(argv=None):
     if not torch.cuda.is_available():
         sys.exit("bench_env: needs a CUDA device")
     import mujoco_warp as mjw
+    import newton
 
     from dexrep_warp import localgeo as lg
     from dexrep_warp.policy import DexRepModel
@@ -140,6 +142,16 @@ def main(argv=None):
         env.cfg.scene.redraw_objects = not redraw  # the other object assignment, same env
         stage("env[objects fixed]" if redraw else "env[objects re-drawn]", env_step)
         env.cfg.scene.redraw_objects = redraw
+        if redraw:  # the reset's object re-draw alone (half the envs), and the set_const it replaced
+            pick = torch.empty(E, dtype=torch.long, device=env.device)
+
+            def redraw_half():
+                pick.random_(0, 2 * len(sc.object_names), generator=gen)
+                sc.redraw_objects(torch.where(pick < len(sc.object_names), pick, -1))
+
+            stage("redraw_objects[row copy]", redraw_half)
+            flags = newton.ModelFlags.BODY_INERTIAL_PROPERTIES
+            stage("notify_model_changed[set_const]", lambda: sc.solver.notify_model_changed(flags), 10)
         cfg = reorient_ppo("paper", "dexrep")
         obs = env.get_observations()
         actor_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
