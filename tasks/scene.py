@@ -36,6 +36,10 @@ class SolverCfg:
     ls_iterations: int = 50
     njmax: int = 200  # constraint rows per world
     nconmax: int = 100  # contacts per world (pooled over worlds); < ~100 overflowed with many-part objects
+    # A world that overflows njmax / nconmax in a step (its physics dropped constraints) is reset and counted by
+    # the task; check_capacity raises when more than this share of world-steps overflowed since its last check
+    # (a capacity too small for the scene rather than a rare wedged object).
+    max_overflow_fraction: float = 1e-3
 
 
 @dataclasses.dataclass
@@ -60,8 +64,8 @@ class SceneCfg:
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
     spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn from the palm origin, world axes
-    # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); costs a
-    # recomputation of MuJoCo's derived constants over all worlds every step (bench_env measures both)
+    # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); a few
+    # row copies per step (bench_env measures both)
     redraw_objects: bool = True
     solver: SolverCfg = dataclasses.field(default_factory=SolverCfg)
     drive: HandDriveCfg = dataclasses.field(default_factory=HandDriveCfg)
@@ -69,6 +73,13 @@ class SceneCfg:
 
 HAND_PALM = {"shadow_hand": "robot0_palm"}
 WRIST_JOINTS = ("WRJ",)
+
+
+@wp.kernel
+def accumulate_overflow(step_bits: wp.array[wp.int32], bits: wp.array[wp.int32]):
+    """OR one substep's per-world overflow bits into the control step's (the solver clears them per substep)."""
+    w = wp.tid()
+    bits[w] = bits[w] | step_bits[w]
 
 
 def _leaf(label: str) -> str:
@@ -170,6 +181,10 @@ class HandObjectScene:
         self.control = self.model.control()
         kinds = SolverMuJoCo.ObservableKind
         self.observables = self.solver.observables({kinds.QFRC_ACTUATOR, kinds.BODY_PARENT_F, kinds.OVERFLOW})
+        # overflowing worlds are reset and counted (see SolverCfg.max_overflow_fraction); MuJoCo Warp's in-kernel
+        # printf per overflowing world would flood the log of an 8192-env run
+        self.solver.mjw_model.opt.warn_overflow = 0
+        self._overflow_bits = wp.zeros(num_envs, dtype=wp.int32, device=self.model.device)
         newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state)
 
         # ---- actuators: MuJoCo order == Newton DOF order; each reads joint_target_q[actuated coordinate]
@@ -195,7 +210,9 @@ class HandObjectScene:
         self.joint_target_q = wp.to_torch(self.control.joint_target_q).view(E, self.coords_per_world)
         self.qfrc_actuator = wp.to_torch(self.observables.qfrc_actuator).view(E, self.dofs_per_world)
         self.body_parent_f = wp.to_torch(self.observables.body_parent_f).view(E, self.bodies_per_world, 6)
-        self.overflow = wp.to_torch(self.observables.overflow)
+        self.overflow_bits = wp.to_torch(self._overflow_bits)  # (E,) this control step's, over all substeps
+        self._overflow_world_steps = torch.zeros((), dtype=torch.long, device=self.torch_device)
+        self._steps_since_check = 0
         self.default_joint_q = self.joint_q[0].clone()
 
         # ---- masked resets: solver.reset wants (worlds + 1,) bools, eval_fk a per-articulation mask
@@ -247,22 +264,26 @@ class HandObjectScene:
         self.joint_target_q[:, self.actuated_index] = targets
 
     def _simulate(self) -> None:
+        self._overflow_bits.zero_()
         for _ in range(self.cfg.substeps):
             self.solver.step(self.state, self.state, self.control, None, self.sim_dt, observables=self.observables)
             self.state.clear_forces()
+            wp.launch(accumulate_overflow, dim=self.num_envs, inputs=[self.observables.overflow],
+                      outputs=[self._overflow_bits], device=self.model.device)  # fmt: skip
 
     def simulate(self) -> None:
         """One control step of physics; on the GPU a CUDA graph after the first (eager) call."""
         if not self.model.device.is_cuda:
             self._simulate()
-            return
-        if self._graph is None:
+        elif self._graph is None:
             self._simulate()  # warm-up: compiles and loads every kernel outside the capture
             with wp.ScopedCapture(device=self.model.device) as capture:
                 self._simulate()
             self._graph = capture.graph
-            return
-        wp.capture_launch(self._graph)
+        else:
+            wp.capture_launch(self._graph)
+        self._overflow_world_steps += (self.overflow_bits != 0).sum()
+        self._steps_since_check += 1
 
     def reset_worlds(self, mask: torch.Tensor) -> None:
         """After writing joint_q / joint_qd / targets of the masked worlds: clear MuJoCo's per-world solver
@@ -337,12 +358,15 @@ class HandObjectScene:
         self.object_id.copy_(torch.where(keep, self.object_id, new_object.to(self.object_id.dtype)))
 
     def check_capacity(self) -> None:
-        """Raise if any world overflowed a contact or constraint buffer in the last step (one host read)."""
-        worlds = int((self.overflow != 0).sum())
-        if worlds:
-            bits = int(self.overflow[self.overflow != 0][0])
+        """Raise if more than ``max_overflow_fraction`` of the world-steps since the last check overflowed a
+        contact or constraint buffer (one host read)."""
+        s = self.cfg.solver
+        overflowed, world_steps = int(self._overflow_world_steps), self._steps_since_check * self.num_envs
+        self._overflow_world_steps.zero_()
+        self._steps_since_check = 0
+        if overflowed > s.max_overflow_fraction * world_steps:
             raise RuntimeError(
-                f"HandObjectScene: contact/constraint capacity exceeded in {worlds} worlds (overflow bits "
-                f"{bits:#x}); raise scene.solver.nconmax (now {self.cfg.solver.nconmax}) or scene.solver.njmax "
-                f"(now {self.cfg.solver.njmax}), e.g. train/run.py --set scene.solver.nconmax=150"
+                f"HandObjectScene: contact/constraint capacity exceeded in {overflowed} of {world_steps} world-steps "
+                f"(> {s.max_overflow_fraction:g}); raise scene.solver.njmax (now {s.njmax}) or scene.solver.nconmax "
+                f"(now {s.nconmax}), e.g. train/run.py --set scene.solver.njmax=300"
             )

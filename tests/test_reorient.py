@@ -132,6 +132,37 @@ def test_unstable_env_is_reset_counted_and_not_passed_on(env, rng):
     assert torch.isfinite(sc.joint_qd).all()
 
 
+def test_capacity_overflow_resets_the_world_and_systematic_overflow_raises(env, rng, monkeypatch):
+    """A world whose physics overflowed njmax/nconmax in either substep is reset and counted; when overflow is
+    systematic (> max_overflow_fraction of world-steps), the periodic check names the option to raise."""
+    sc = env.scene
+    real_step = sc.solver.step
+    substep = [0]
+
+    def step_overflowing_world_1(*args, **kw):  # MuJoCo Warp's NEFC bit in world 1, first substep only
+        real_step(*args, **kw)
+        substep[0] += 1
+        if substep[0] % sc.cfg.substeps == 1:
+            wp.to_torch(kw["observables"].overflow)[1] = 1
+
+    env.step(random_actions(rng))
+    monkeypatch.setattr(env.cfg, "capacity_check_interval", 10**6)
+    monkeypatch.setattr(sc.solver, "step", step_overflowing_world_1)
+    before = env.episode_length_buf.clone()
+    _, reward, done, extras = env.step(random_actions(rng))
+    assert done[1] and not extras["time_outs"][1] and env.episode_length_buf[1] == 0
+    assert int(extras["log"]["capacity_overflow_resets"]) == 1
+    others = torch.tensor([0, 2, 3])  # untouched: they advanced (or ended for their own reasons)
+    assert torch.equal(env.episode_length_buf[others], torch.where(done[others], 0, before[others] + 1))
+    assert torch.isfinite(reward).all()
+    monkeypatch.setattr(env.cfg, "capacity_check_interval", 3)  # 1 of 4 worlds every step: far above 1e-3
+    with pytest.raises(RuntimeError, match=r"capacity exceeded in \d+ of \d+ world-steps .*scene\.solver\.njmax"):
+        for _ in range(3):
+            env.step(random_actions(rng))
+    monkeypatch.undo()
+    env.reset()
+
+
 def test_same_seed_same_observations(encoder_path, rng):
     actions = [random_actions(rng) for _ in range(3)]
     runs = []
