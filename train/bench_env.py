@@ -29,12 +29,14 @@ import warp as wp
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "train"))
-from bench_dexrep import time_cuda  # noqa: E402
+from bench_dexrep import time_cpu, time_cuda  # noqa: E402
+
+ON_GPU = torch.cuda.is_available()
 
 
 def time_steps(fn, reps: int) -> float:
-    """Median ms per call (CUDA events on the current stream, after 5 warm-up calls)."""
-    return statistics.median(time_cuda(fn, reps, warmup=5))
+    """Median ms per call (CUDA events on the current stream, after 5 warm-up calls; wall clock on the CPU)."""
+    return statistics.median(time_cuda(fn, reps, warmup=5) if ON_GPU else time_cpu(fn, reps))
 
 
 def main(argv=None):
@@ -45,18 +47,21 @@ def main(argv=None):
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     args = ap.parse_args(argv)
-    if not torch.cuda.is_available():
-        sys.exit("bench_env: needs a CUDA device")
+    if not ON_GPU:  # a dry run of every stage, so that the GPU call does not find the bugs
+        print("bench_env: no GPU -- a small CPU dry run (4 envs, 4 objects, 3 reps); not the benchmark.")
+        args.num_envs, args.reps = "4", 3
     import mujoco_warp as mjw
     import newton
 
     from dexrep_warp import localgeo as lg
+    from dexrep_warp.assets import manifest as mf
     from dexrep_warp.policy import DexRepModel
     from dexrep_warp.tasks.agents import reorient_ppo
     from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
 
     wp.config.quiet = True
-    card = torch.cuda.get_device_name(0)
+    card = torch.cuda.get_device_name(0) if ON_GPU else "cpu"
+    device = "cuda:0" if ON_GPU else "cpu"
     encoder = args.encoder
     if encoder is None and not lg.SHIPPED_ENCODER.is_file():
         encoder = "/tmp/random_encoder.pt"
@@ -71,13 +76,18 @@ def main(argv=None):
                         "unit": unit, **extra})  # fmt: skip
 
     def bench_one(E: int) -> None:
-        torch.cuda.empty_cache()
-        torch.cuda.reset_peak_memory_stats()
+        cfg = ReorientEnvCfg(num_envs=E, device=device, localgeo_encoder=encoder)
+        if ON_GPU:
+            torch.cuda.empty_cache()
+            torch.cuda.reset_peak_memory_stats()
+        else:
+            cfg.objects = tuple(mf.split_objects("reorient", cfg.split)[:E])
         t0 = time.time()
-        env = ReorientEnv(ReorientEnvCfg(num_envs=E, device="cuda:0", localgeo_encoder=encoder))
+        env = ReorientEnv(cfg)
         build_s = time.time() - t0
         sc = env.scene
-        torch.cuda.set_stream(env._stream)  # time on the stream Warp launches on (the env's own)
+        if ON_GPU:
+            torch.cuda.set_stream(env._stream)  # time on the stream Warp launches on (the env's own)
         substeps = sc.cfg.substeps
         print(f"[{E} envs] built in {build_s:.0f} s; {len(sc.object_names)} objects", flush=True)
         actions = torch.zeros(E, env.num_actions, device=env.device)
@@ -116,6 +126,8 @@ def main(argv=None):
         raw_graph = []  # captured on the first (warm-up) call, inside the timed stage's error handling
 
         def raw_captured():
+            if not ON_GPU:
+                return raw()
             if not raw_graph:
                 raw()
                 with wp.ScopedCapture() as cap:
@@ -168,7 +180,7 @@ def main(argv=None):
         cached, env.localgeo = env.localgeo, per_step
         stage("env[per_step bf16]", env_step, max(10, args.reps // 5))
         env.localgeo = cached
-        peak = torch.cuda.max_memory_allocated() / 2**30
+        peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
         if "physics" in results and "env" in results:
             ratio = results["physics"] / results["env"]
@@ -178,7 +190,8 @@ def main(argv=None):
         record("peak_torch_memory", E, peak, "GiB")
         record("build_time", E, build_s, "s")
         record("unstable_resets", E, unstable, "count")
-        torch.cuda.set_stream(torch.cuda.default_stream())
+        if ON_GPU:
+            torch.cuda.set_stream(torch.cuda.default_stream())
 
     for E in [int(x) for x in args.num_envs.split(",")]:
         try:
@@ -188,7 +201,8 @@ def main(argv=None):
             print(f"[{E} envs] FAILED: {type(e).__name__}: {e}", flush=True)
             records.append({"name": "failed", "card": card, "commit": args.commit, "envs": E,
                             "error": f"{type(e).__name__}: {e}"})  # fmt: skip
-            torch.cuda.set_stream(torch.cuda.default_stream())
+            if ON_GPU:
+                torch.cuda.set_stream(torch.cuda.default_stream())
         (out / "bench_env.json").write_text(json.dumps(records, indent=1))
 
     lines = [f"Reorientation env throughput, card {card}, commit {args.commit}", "",

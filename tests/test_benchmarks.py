@@ -1,0 +1,60 @@
+"""The GPU benchmarks' CPU dry runs: every stage runs and is recorded, so a device call does not find the bugs.
+
+The figures themselves are meaningless on a CPU; only that each stage ran, finished and wrote its record is checked.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+TRAIN = Path(__file__).resolve().parents[1] / "train"
+sys.path.insert(0, str(TRAIN))
+
+import bench_dexrep  # noqa: E402
+import bench_env  # noqa: E402
+import bench_localgeo  # noqa: E402
+
+pytestmark = pytest.mark.skipif(torch.cuda.is_available(), reason="the CPU dry runs; on a GPU run the benchmarks")
+
+
+def records(path: Path) -> dict[str, dict]:
+    out = json.loads(path.read_text())
+    assert out and all(r["card"] == "cpu" and r["commit"] == "dry-run" for r in out)
+    return {r["name"]: r for r in out}
+
+
+def test_bench_dexrep_checks_and_times_every_stage(tmp_path):
+    bench_dexrep.main(["--device", "cpu", "--cell_sizes", "0.01,0.02", "--commit", "dry-run", "--out", str(tmp_path)])
+    r = records(tmp_path / "bench_dexrep.json")
+    # Warp agrees with the torch reference on the same inputs (the benchmark's own check; torch.cdist's
+    # matrix-product formula is good to ~1e-5 m in float32, so 1e-3 of sigma_max = 0.1 mm; the exact checks
+    # against scipy's cKDTree are in test_features.py)
+    assert r["check_any_point_max_distance_error"]["value"] < 1e-3
+    assert r["check_any_point_occupancy_voxels_differing"]["value"] == 0
+    for name in ("warp_all_features_per_object_cell0.01", "warp_all_features_grouped_cell0.02",
+                 "warp_world_clouds_rebuild+all_features", "torch_reference[near_center]"):  # fmt: skip
+        assert r[name]["value"] > 0 and r[name]["unit"] == "ms"
+    assert (tmp_path / "bench_dexrep.md").read_text().count("\n") > 8
+
+
+def test_bench_localgeo_runs_cached_and_per_step(tmp_path):
+    bench_localgeo.main(["--num_points", "256", "--commit", "dry-run", "--out", str(tmp_path)])
+    r = records(tmp_path / "bench_localgeo.json")
+    assert {"localgeo_step_cached[P=256]", "localgeo_step_per_step[P=256,fp32,chunk=8]",
+            "localgeo_step_per_step[P=256,bf16,chunk=8]"} <= set(r)  # fmt: skip
+
+
+def test_bench_env_runs_every_stage(tmp_path):
+    bench_env.main(["--commit", "dry-run", "--out", str(tmp_path)])
+    r = records(tmp_path / "bench_env.json")
+    assert not [n for n in r if n.startswith("failed")]
+    stages = ("mjwarp", "physics", "env", "env[objects fixed]", "redraw_objects[row copy]",
+              "notify_model_changed[set_const]", "env+policy", "env[per_step bf16]")  # fmt: skip
+    for stage in stages:
+        assert r[f"env_step_ms[{stage}]"]["value"] > 0, stage
+    assert r["env_vs_physics_throughput"]["value"] > 0
