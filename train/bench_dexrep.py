@@ -373,7 +373,8 @@ def main(argv=None):
         record("memory_floor_all_features", floor_ms, "ms", bytes=bytes_moved)
         print(f"floor: {bytes_moved / 1e6:.1f} MB moved per call at {bw:.0f} GB/s = {floor_ms:.4f} ms")
     print(
-        f"summary: all features {warp_best:.4f} ms ({'graph' if on_gpu else 'eager'}, {best_grids} grids, cell {best_cell}); "
+        f"summary: all features {warp_best:.4f} ms ({'graph' if on_gpu else 'eager'}, {best_grids} grids, "
+        f"cell {best_cell}); "
         f"eager any_point {warp_paper:.4f} ms; "
         f"torch any_point {t_paper:.3f} ms ({t_paper / warp_best:.0f}x); "
         f"authors' definition warp {warp_authors:.4f} ms vs torch {t_authors:.3f} ms ({t_authors / warp_authors:.0f}x)"
