@@ -200,8 +200,7 @@ class ReorientEnv:
 
         # unstable envs: non-finite or exploding state, or physics that dropped constraints (capacity overflow)
         # -> reset and count, never handed to the learner
-        overflowed = sc.overflow_bits != 0
-        unstable = ~torch.isfinite(sc.joint_q).all(1) | ~torch.isfinite(sc.joint_qd).all(1) | overflowed
+        unstable = ~torch.isfinite(sc.joint_q).all(1) | ~torch.isfinite(sc.joint_qd).all(1) | sc.overflowed
         unstable |= sc.joint_qd.abs().amax(1) > cfg.max_joint_speed
         obj = sc.body_q[:, sc.object_body]
         obj_pos = torch.where(unstable[:, None], self._spawn, obj[:, :3])
@@ -237,7 +236,7 @@ class ReorientEnv:
         log["mean_theta"] = (r["theta"] * ~unstable).sum() / (~unstable).sum().clamp(min=1)
         log["episodes_done"] = n_done
         log["unstable_resets"] = unstable.sum()
-        log["capacity_overflow_resets"] = overflowed.sum()
+        log["capacity_overflow_resets"] = sc.overflowed_count
         self._unstable_total += unstable.sum()
         log["unstable_resets_total"] = self._unstable_total.clone()
         for k, v in r["terms"].items():

@@ -212,6 +212,8 @@ class HandObjectScene:
         self.body_parent_f = wp.to_torch(self.observables.body_parent_f).view(E, self.bodies_per_world, 6)
         self.overflow_bits = wp.to_torch(self._overflow_bits)  # (E,) this control step's, over all substeps
         self._overflow_world_steps = torch.zeros((), dtype=torch.long, device=self.torch_device)
+        self.overflowed = torch.zeros(num_envs, dtype=torch.bool, device=self.torch_device)  # set by simulate()
+        self.overflowed_count = torch.zeros((), dtype=torch.long, device=self.torch_device)
         self._steps_since_check = 0
         self.default_joint_q = self.joint_q[0].clone()
 
@@ -282,7 +284,9 @@ class HandObjectScene:
             self._graph = capture.graph
         else:
             wp.capture_launch(self._graph)
-        self._overflow_world_steps += (self.overflow_bits != 0).sum()
+        self.overflowed = self.overflow_bits != 0  # (E,) bool: worlds whose physics dropped constraints
+        self.overflowed_count = self.overflowed.sum()
+        self._overflow_world_steps += self.overflowed_count
         self._steps_since_check += 1
 
     def reset_worlds(self, mask: torch.Tensor) -> None:
