@@ -92,8 +92,9 @@ class Keypoint:
 class HandSpec:
     """Where a hand's DexRep comes from: its keypoints, the occupancy anchor and the feature parameters.
 
-    Link names are matched against a model's body names exactly or by their last component after '/' or
-    ':' (so "ffdistal" finds "robot0:ffdistal" and "/World/hand/ffdistal").
+    Link names are matched against a model's body names exactly, by their last component after '/' or ':'
+    (so "ffdistal" finds "robot0:ffdistal" and "/World/hand/ffdistal"), or by a last component ending in
+    '_' + link (so "ffdistal" finds the USD prim "robot0_ffdistal"); see ``features.resolve_links``.
     """
 
     name: str

@@ -14,6 +14,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from dexrep_warp.quat import quat_rotate
+
 FEATURE_DIM = 64
 
 
@@ -74,7 +76,11 @@ class PointNetEncoder(nn.Module):
 
     def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns (per-point features (B, N, 64), global feature (B, 1024), feature transform (B, 64, 64))."""
-        _check_cloud(points, "PointNetEncoder input")
+        _check_cloud(points, "PointNetEncoder input")  # the finiteness check reads the device: not per env step
+        return self.forward_unchecked(points)
+
+    def forward_unchecked(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`forward` without the input checks (no host sync), for inputs checked once upstream."""
         x = points.transpose(1, 2)
         x = torch.bmm(self.input_tnet(x), x)
         x = self.conv1(x)
@@ -85,7 +91,7 @@ class PointNetEncoder(nn.Module):
 
     @torch.no_grad()
     def point_features(self, points: torch.Tensor, normalize: bool = True) -> torch.Tensor:
-        """Per-point Local-Geo features (B, N, 64) of raw clouds, in eval mode's statistics."""
+        """Per-point Local-Geo features (B, N, 64) of raw clouds (BatchNorm as the module is: .eval() for inference)."""
         return self(normalize_cloud(points) if normalize else points)[0]
 
 
@@ -202,13 +208,6 @@ def load_encoder(path, device="cpu") -> tuple[PointNetEncoder, dict]:
     return encoder.eval(), blob.get("meta", {})
 
 
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate v (..., 3) by xyzw quaternions q (..., 4), broadcasting."""
-    u, w = q[..., :3], q[..., 3:4]
-    t = 2.0 * torch.cross(u, v, dim=-1)
-    return v + w * t + torch.cross(u, t, dim=-1)
-
-
 class LocalGeoFeatures:
     """Per-point Local-Geo features for :meth:`DexRepExtractor.gather_local_geo`, in one of two modes.
 
@@ -230,6 +229,7 @@ class LocalGeoFeatures:
         self.mode, self.chunk, self.dtype = mode, chunk, dtype
         device = wp.device_to_torch(clouds.device)
         points = wp.to_torch(clouds.points).to(device)
+        _check_cloud(points[None], "LocalGeoFeatures clouds")  # once: the per-step encodes skip the checks
         self._counts = [int(c) for c in clouds.counts_host]
         self._starts = [int(s) for s in clouds.starts_host]
         if mode == "cached":
@@ -246,7 +246,7 @@ class LocalGeoFeatures:
         for k in range(0, clouds.shape[0], self.chunk):
             x = normalize_cloud(clouds[k : k + self.chunk])
             with torch.autocast(x.device.type, dtype=self.dtype, enabled=self.dtype is not None):
-                out.append(self.encoder(x)[0].float())
+                out.append(self.encoder.forward_unchecked(x)[0].float())
         return torch.cat(out)
 
     def __call__(self, object_pose: torch.Tensor | None = None, object_id: torch.Tensor | None = None) -> torch.Tensor:

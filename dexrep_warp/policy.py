@@ -1,8 +1,15 @@
 """The DexRep actor-critic for rsl-rl: one encoder per observation group, then an ELU MLP.
 
 REFERENCE.md section 1: every group goes through its own Linear -> 128; the DexRep groups are normalised
-after it (the paper: LayerNorm; the authors' code: L2-normalise), the Local-Geo group is batch-normalised
-before it. The encoded groups are concatenated and fed to the MLP [512, 512, 128].
+after it (the paper: LayerNorm; the authors' code: L2-normalise), the Local-Geo group is standardised before
+it. The encoded groups are concatenated and fed to the MLP [512, 512, 128].
+
+The authors standardise Local-Geo with a BatchNorm1d. Here it is a per-feature running mean / std
+(rsl-rl's ``EmpiricalNormalization``, updated once per iteration from the rollout, as rsl-rl updates its
+observation normaliser): a BatchNorm in training mode would normalise each rollout step and each PPO
+mini-batch by its own batch statistics, so the old and the new log-probabilities of the same action would
+differ even with unchanged weights. BatchNorm's affine scale and shift are left out: the Linear after it
+absorbs them.
 
 Use it from an rsl-rl config as ``{"class_name": "dexrep_warp.policy:DexRepModel", "encoders": {...}}``.
 The JIT/ONNX exports keep the encoders (rsl-rl's own MLPModel export would drop them).
@@ -16,31 +23,32 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from rsl_rl.models import MLPModel
+from rsl_rl.modules import EmpiricalNormalization
 
 NORMS = ("none", "layer", "l2")
 
 
 class GroupEncoder(nn.Module):
-    """Optional BatchNorm1d, Linear -> dim, then none / LayerNorm / L2-normalise."""
+    """Optional running standardisation, Linear -> dim, then none / LayerNorm / L2-normalise."""
 
-    def __init__(self, in_dim: int, dim: int, norm: str = "none", batchnorm: bool = False):
+    def __init__(self, in_dim: int, dim: int, norm: str = "none", standardize: bool = False):
         super().__init__()
         if norm not in NORMS:
             raise ValueError(f"GroupEncoder: norm={norm!r}; use one of {NORMS}")
-        self.batchnorm = nn.BatchNorm1d(in_dim) if batchnorm else nn.Identity()
+        self.standardizer = EmpiricalNormalization(in_dim) if standardize else nn.Identity()
         self.linear = nn.Linear(in_dim, dim)
         self.layernorm = nn.LayerNorm(dim) if norm == "layer" else nn.Identity()
         self.l2 = norm == "l2"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.layernorm(self.linear(self.batchnorm(x)))
+        y = self.layernorm(self.linear(self.standardizer(x)))
         return F.normalize(y, dim=-1) if self.l2 else y
 
 
 class DexRepModel(MLPModel):
     """MLPModel whose latent is the concatenation of per-group encodings instead of the raw groups.
 
-    encoders: {group: {"norm": "none"|"layer"|"l2", "batchnorm": bool}}; groups not named get a plain
+    encoders: {group: {"norm": "none"|"layer"|"l2", "standardize": bool}}; groups not named get a plain
     Linear -> encoder_dim. ``encoder_dim=0`` feeds a group's raw observation to the MLP unchanged.
     """
 
@@ -69,6 +77,13 @@ class DexRepModel(MLPModel):
     def get_latent(self, obs, masks=None, hidden_state=None) -> torch.Tensor:
         x = self.obs_normalizer(torch.cat([obs[g] for g in self.obs_groups], dim=-1))
         return _encode(x, self.encoders, list(self._group_dims.values()))
+
+    def update_normalization(self, obs) -> None:
+        """rsl-rl calls it once per iteration with the rollout's observations (in training mode)."""
+        super().update_normalization(obs)
+        for g, enc in self.encoders.items():
+            if isinstance(enc, GroupEncoder) and isinstance(enc.standardizer, EmpiricalNormalization):
+                enc.standardizer.update(obs[g])
 
     def as_jit(self) -> nn.Module:
         return _ExportedDexRepModel(self)

@@ -10,7 +10,8 @@ def reorient_ppo(preset: str = "paper", obs: str = "dexrep") -> dict:
 
     8 steps per env per iteration, 5 epochs x 4 mini-batches, lr 3e-4 adaptive on KL 0.016, clip 0.2, no
     entropy bonus, gamma 0.96, lambda 0.95, value-loss coefficient 2, no value clipping, grad norm 1;
-    per-group Linear -> 128 encoders (LayerNorm on the DexRep groups, BatchNorm before Local-Geo), ELU MLP
+    per-group Linear -> 128 encoders (LayerNorm on the DexRep groups, Local-Geo standardised
+    first: the authors' BatchNorm1d as running statistics, see dexrep_warp/policy.py), ELU MLP
     [512, 512, 128], state-independent std starting at 0.8.
     """
     if preset not in PRESETS:
@@ -20,8 +21,8 @@ def reorient_ppo(preset: str = "paper", obs: str = "dexrep") -> dict:
     if obs not in OBS_PRESETS:
         raise ValueError(f"unknown obs preset {obs!r}; known: {sorted(OBS_PRESETS)}")
     groups = list(OBS_PRESETS[obs])
-    encoders = {g: e for g, e in {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "batchnorm": True}}.items()
-                if g in groups}  # fmt: skip
+    all_encoders = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
+    encoders = {g: e for g, e in all_encoders.items() if g in groups}
     model = {
         "class_name": "dexrep_warp.policy:DexRepModel",
         "encoders": encoders,

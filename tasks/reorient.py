@@ -5,8 +5,9 @@
     obs, reward, done, extras = env.step(actions)           # actions (E, 20) in [-1, 1]
 
 Each step: absolute PD targets scaled from [-1, 1] to the actuators' ranges -> ``substeps`` physics steps
-(CUDA graph) -> reward, success (goal re-drawn in place), fall / timeout / non-finite resets (device masks,
-no host sync) -> DexRep of the new state -> observations. Everything stays on the env's device.
+(CUDA graph) -> reward, success (goal re-drawn in place), fall / timeout / non-finite resets (device masks)
+-> DexRep of the new state -> observations. Everything stays on the env's device; the one host read is the
+capacity check's, every ``capacity_check_interval`` steps.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import warp as wp
 from tensordict import TensorDict
 
 import dexrep_warp as dw
+from dexrep_warp import quat
 from dexrep_warp.assets import manifest as mf
+from dexrep_warp.features import resolve_links
 from dexrep_warp.tasks import mdp
 from dexrep_warp.tasks.scene import HandObjectScene, SceneCfg
 
@@ -84,12 +87,11 @@ class ReorientEnv:
         self._gen = torch.Generator(device=dev).manual_seed(cfg.seed)
         self._spawn = torch.tensor(sc.spawn_pos, dtype=torch.float32, device=dev).expand(E, 3)
         self._goal_pos = self._spawn + torch.tensor(cfg.goal_position_offset, dtype=torch.float32, device=dev)
-        self._fingertips = torch.tensor(
-            [sc.hand_body_names.index(f"robot0_{f}") for f in FINGERTIPS], dtype=torch.long, device=dev
-        )
+        tips = resolve_links(FINGERTIPS, sc.hand_body_names, "ReorientEnv fingertips")
+        self._fingertips = torch.tensor(tips, dtype=torch.long, device=dev)
         self._hand_dofs = sc.hand_dofs
 
-        # DexRep: object clouds in object frames, one hash grid per object type
+        # object clouds in object frames, one hash grid per object type (DexRep's, and the rollout video's)
         from dexrep_warp.assets.objects import read_surface_points
 
         manifest = mf.load_manifest()
@@ -97,11 +99,12 @@ class ReorientEnv:
         hand = dw.SHADOW_HAND
         self.clouds = dw.ObjectClouds([c[0] for c in clouds], [c[1] for c in clouds], hand.config.hash_cell_size,
                                       device=cfg.device, names=names)  # fmt: skip
-        self.dexrep = dw.DexRepExtractor(hand, sc.hand_body_names + ["object"], self.clouds, E)
         self._use_dexrep = cfg.obs == "dexrep"
-        self.localgeo = None
+        self.dexrep = self.localgeo = None
         if self._use_dexrep:
             from dexrep_warp import localgeo as lg
+
+            self.dexrep = dw.DexRepExtractor(hand, sc.hand_body_names + ["object"], self.clouds, E)
 
             encoder, _ = lg.load_encoder(cfg.localgeo_encoder or lg.SHIPPED_ENCODER, device=dev)
             self.localgeo = lg.LocalGeoFeatures(encoder, self.clouds, mode=cfg.localgeo_mode)
@@ -110,8 +113,9 @@ class ReorientEnv:
         self.episode_length_buf = torch.zeros(E, dtype=torch.long, device=dev)
         self.goal_quat = torch.zeros(E, 4, device=dev)
         self.actions = torch.zeros(E, self.num_actions, device=dev)
-        self.successes = torch.zeros(E, device=dev)  # this episode
-        self.consecutive_successes = torch.zeros(E, device=dev)
+        self.successes = torch.zeros(E, device=dev)  # goals reached this episode
+        self.last_episode_success = torch.zeros(E, dtype=torch.bool, device=dev)
+        self.last_episode_goals = torch.zeros(E, device=dev)
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
         self._episode_stats = {k: torch.zeros((), device=dev) for k in ("success_rate", "successes_per_episode",
                                                                        "fall_rate")}  # fmt: skip
@@ -150,13 +154,13 @@ class ReorientEnv:
         hand_q = default + cfg.reset_dof_pos_noise * ((lo - default) + (hi - lo) * self._uniform(E, self._hand_dofs))
         hand_q = torch.minimum(torch.maximum(hand_q, lo), hi)
         obj_pos = self._spawn + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
-        obj_quat = mdp.random_quat(E, self._gen, self.device)
+        obj_quat = quat.random_quat(E, self._gen, self.device)
         q = torch.cat([hand_q, obj_pos, obj_quat], dim=1)
         sc.joint_q.copy_(torch.where(m, q, sc.joint_q))
         sc.joint_qd.copy_(torch.where(m, torch.zeros_like(sc.joint_qd), sc.joint_qd))
         sc.joint_target_q.copy_(torch.where(m, q, sc.joint_target_q))
         sc.reset_worlds(mask)
-        self.goal_quat.copy_(torch.where(m, mdp.random_quat(E, self._gen, self.device), self.goal_quat))
+        self.goal_quat.copy_(torch.where(m, quat.random_quat(E, self._gen, self.device), self.goal_quat))
         self.actions.copy_(torch.where(m, self._actions_of(hand_q), self.actions))
         zero = torch.zeros((), device=self.device)
         self.episode_length_buf.copy_(torch.where(mask, 0, self.episode_length_buf))
@@ -198,60 +202,70 @@ class ReorientEnv:
             sc.check_capacity()
         self.episode_length_buf += 1
 
-        # unstable envs: non-finite or exploding state, or physics that dropped constraints (capacity overflow)
-        # -> reset and count, never handed to the learner
-        unstable = ~torch.isfinite(sc.joint_q).all(1) | ~torch.isfinite(sc.joint_qd).all(1) | sc.overflowed
-        unstable |= sc.joint_qd.abs().amax(1) > cfg.max_joint_speed
+        unstable = self._unstable()
         obj = sc.body_q[:, sc.object_body]
-        obj_pos = torch.where(unstable[:, None], self._spawn, obj[:, :3])
+        # an unstable world's pose is garbage: score it at the goal, then zero its reward and drop it from the logs
+        obj_pos = torch.where(unstable[:, None], self._goal_pos, obj[:, :3])
         obj_quat = torch.where(unstable[:, None], self.goal_quat, obj[:, 3:7])
         r = mdp.reorient_reward(obj_pos, obj_quat, self._goal_pos, self.goal_quat, self.actions,
                                 **dataclasses.asdict(cfg.reward))  # fmt: skip
+        stable = ~unstable
         reward = torch.where(unstable, 0.0, r["reward"])
-        success = r["success"] & ~unstable
+        success = r["success"] & stable
         self.successes += success.float()
-        self.consecutive_successes = torch.where(success, self.consecutive_successes + 1, self.consecutive_successes)
         # success: a new goal, same episode
         self.goal_quat.copy_(
-            torch.where(success[:, None], mdp.random_quat(self.num_envs, self._gen, self.device), self.goal_quat)
+            torch.where(success[:, None], quat.random_quat(self.num_envs, self._gen, self.device), self.goal_quat)
         )
         time_out = self.episode_length_buf >= self.max_episode_length
-        fell = r["fell"] & ~unstable
+        fell = r["fell"] & stable
         done = fell | time_out | unstable
-        # per-episode metrics as running means over about num_envs recent episodes (device-only: no branch
-        # on whether any episode ended this step; rsl-rl averages every step's value over the iteration)
-        finished = done.float()
-        n_done = finished.sum()
-        w = n_done / (n_done + self.num_envs)
-        batch = {
-            "success_rate": ((r["theta"] < cfg.reward.success_tolerance) & ~unstable).float(),
-            "successes_per_episode": self.successes,
-            "fall_rate": fell.float(),
-        }
-        for k, v in batch.items():
-            mean = (v * finished).sum() / n_done.clamp(min=1.0)
-            self._episode_stats[k] += w * (mean - self._episode_stats[k])
-        log = {k: v.clone() for k, v in self._episode_stats.items()}
-        log["consecutive_successes"] = self.consecutive_successes.mean()
-        log["mean_theta"] = (r["theta"] * ~unstable).sum() / (~unstable).sum().clamp(min=1)
-        log["episodes_done"] = n_done
-        log["unstable_resets"] = unstable.sum()
-        log["capacity_overflow_resets"] = sc.overflowed_count
-        self._unstable_total += unstable.sum()
-        log["unstable_resets_total"] = self._unstable_total.clone()
-        for k, v in r["terms"].items():
-            log[f"reward/{k}"] = v.mean()
-        # consecutive successes (IsaacGym style) restart with each episode
-        self.consecutive_successes = torch.where(done, 0.0, self.consecutive_successes)
+        # per env, of the step just taken (read where done, before the resets below): the episode's outcome
+        self.last_episode_success = success & ~fell  # final rotation within tolerance, object still on the hand
+        self.last_episode_goals = self.successes.clone()  # goals reached in the episode (each re-drawn in place)
+        self.last_log = self._log(r, done, fell, unstable)
+        self.last_reward_mean = reward.mean()
         self._reset_envs(done)
         self._compute_features()
         self._obs = self._observations()
-        self.last_log, self.last_reward_mean = log, reward.mean()
-        # per env, of the step just taken (before its resets): for evaluation
-        self.last_final_success = batch["success_rate"].bool()
-        self.last_step_success = success
-        extras = {"time_outs": time_out & ~fell & ~unstable, "log": log}
+        extras = {"time_outs": time_out & ~fell & stable, "log": self.last_log}
         return self._obs, reward, done, extras
+
+    def _unstable(self) -> torch.Tensor:
+        """Worlds whose state went non-finite or exploded, or whose physics dropped constraints (capacity
+        overflow): reset and counted, never handed to the learner."""
+        sc = self.scene
+        unstable = ~torch.isfinite(sc.joint_q).all(1) | ~torch.isfinite(sc.joint_qd).all(1) | sc.overflowed
+        return unstable | (sc.joint_qd.abs().amax(1) > self.cfg.max_joint_speed)
+
+    def _log(self, r: dict, done, fell, unstable) -> dict[str, torch.Tensor]:
+        """extras["log"]: per-episode metrics as running means over about num_envs recent episodes (device-only:
+        no branch on whether any episode ended this step; rsl-rl averages every step's value over the iteration)."""
+        stable = ~unstable
+        finished = done.float()
+        n_done = finished.sum()
+        w = n_done / (n_done + self.num_envs)
+        episode = {
+            "success_rate": self.last_episode_success.float(),
+            "successes_per_episode": self.last_episode_goals,
+            "fall_rate": fell.float(),
+        }
+        for k, v in episode.items():
+            mean = (v * finished).sum() / n_done.clamp(min=1.0)
+            self._episode_stats[k] += w * (mean - self._episode_stats[k])
+        n_stable = stable.sum().clamp(min=1)
+        log = {k: v.clone() for k, v in self._episode_stats.items()}
+        # IsaacGym's "consecutive successes": goals reached in a row in the running episodes
+        log["consecutive_successes"] = self.successes.mean()
+        log["mean_theta"] = (r["theta"] * stable).sum() / n_stable
+        log["episodes_done"] = n_done
+        log["unstable_resets"] = unstable.sum()
+        log["capacity_overflow_resets"] = self.scene.overflowed_count
+        self._unstable_total += unstable.sum()
+        log["unstable_resets_total"] = self._unstable_total.clone()
+        for k, v in r["terms"].items():
+            log[f"reward/{k}"] = (v * stable).sum() / n_stable
+        return log
 
     # ----------------------------------------------------------------------------------- observations
     def _compute_features(self) -> None:
@@ -282,7 +296,7 @@ class ReorientEnv:
                 obj_vel[:, :3],  # 3
                 cfg.vel_obs_scale * obj_vel[:, 3:],  # 3
                 goal,  # 7
-                mdp.quat_mul(obj[:, 3:7], mdp.quat_conjugate(self.goal_quat)),  # 4
+                quat.quat_mul(obj[:, 3:7], quat.quat_conjugate(self.goal_quat)),  # 4
                 tips.reshape(self.num_envs, -1),  # 5 x 13
                 cfg.force_obs_scale * sc.body_parent_f[:, self._fingertips].reshape(self.num_envs, -1),  # 5 x 6
                 self.actions,  # 20
@@ -296,8 +310,3 @@ class ReorientEnv:
         clip = cfg.obs_clip
         groups = {k: torch.clamp(v, -clip, clip) for k, v in groups.items()}
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
-
-    @staticmethod
-    def obs_sizes(preset: str) -> dict[str, int]:
-        sizes = {"prop": 211, "dexrep": 1080, "localgeo": 1280}
-        return {g: sizes[g] for g in OBS_PRESETS[preset]}

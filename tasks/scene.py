@@ -3,8 +3,8 @@
 Worlds differ only in their object. Newton 1.8's SolverMuJoCo pads mesh-geom slots per body across worlds
 (each world gets its own ``geom_dataid``, sizes, bounds, mass and inertia; missing parts have dataid -1 and
 drop out of mujoco_warp's broad phase), so each world is built with its own object's convex parts and
-native MuJoCo contacts are kept. Objects are assigned to worlds round-robin at build time, so every object
-of the split is simulated by num_envs / len(objects) worlds.
+native MuJoCo contacts are kept. Worlds are built with the objects round-robin, so every object's rows exist
+somewhere; with ``redraw_objects`` (default) each env then draws a new object at every reset.
 
 The scene owns the Newton model, solver, state and control, exposes zero-copy torch views per world
 (``joint_q`` (E, C), ``body_q`` (E, B, 7), ...), and steps the physics through a CUDA graph on the GPU.
@@ -97,7 +97,7 @@ def _load_usd(builder, path: Path, **kwargs):
 
 
 class HandObjectScene:
-    """``num_envs`` worlds, each with the hand and one object of ``object_names`` (round-robin)."""
+    """``num_envs`` worlds, each with the hand and one object of ``object_names`` (round-robin at build)."""
 
     def __init__(self, cfg: SceneCfg, num_envs: int, object_names: list[str], device: str = "cuda:0",
                  assets_dir: Path | None = None, verbose: bool = True):  # fmt: skip
@@ -153,7 +153,6 @@ class HandObjectScene:
         self.dofs_per_world = templates[0].joint_dof_count
         self.object_body = self.bodies_per_world - 1  # the object is the last body of each world
         self.object_q_start = self.hand_coords
-        self.object_qd_start = self.hand_dofs
         for t, name in zip(templates, self.object_names):
             if (t.body_count, t.joint_coord_count, t.joint_dof_count) != (
                 self.bodies_per_world,

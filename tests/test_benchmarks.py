@@ -34,8 +34,11 @@ def test_bench_dexrep_checks_and_times_every_stage(tmp_path):
     # Warp agrees with the torch reference on the same inputs (the benchmark's own check; torch.cdist's
     # matrix-product formula is good to ~1e-5 m in float32, so 1e-3 of sigma_max = 0.1 mm; the exact checks
     # against scipy's cKDTree are in test_features.py)
-    assert r["check_any_point_max_distance_error"]["value"] < 1e-3
-    assert r["check_any_point_occupancy_voxels_differing"]["value"] == 0
+    # (and the benchmark exits non-zero when its checks fail)
+    for mode in ("any_point", "near_center"):
+        assert r[f"check_{mode}_max_distance_error"]["value"] < 1e-3
+        assert r[f"check_{mode}_occupancy_voxels_differing"]["value"] == 0
+        assert r[f"check_{mode}_same_nearest_index"]["value"] > 0.999
     for name in ("warp_all_features_per_object_cell0.01", "warp_all_features_grouped_cell0.02",
                  "warp_world_clouds_rebuild+all_features", "torch_reference[near_center]"):  # fmt: skip
         assert r[name]["value"] > 0 and r[name]["unit"] == "ms"
@@ -47,6 +50,8 @@ def test_bench_localgeo_runs_cached_and_per_step(tmp_path):
     r = records(tmp_path / "bench_localgeo.json")
     assert {"localgeo_step_cached[P=256]", "localgeo_step_per_step[P=256,fp32,chunk=8]",
             "localgeo_step_per_step[P=256,bf16,chunk=8]"} <= set(r)  # fmt: skip
+    # with identity object rotations the per-step rows are the cached ones (fp32)
+    assert r["localgeo_identity_vs_cached_per_step[P=256,fp32,chunk=8]"]["value"] < 1e-4
 
 
 def test_bench_env_runs_every_stage(tmp_path):

@@ -31,8 +31,10 @@ def test_shapes_and_determinism(encoder, rng):
     per_point, global_feature, t_feat = encoder(lg.normalize_cloud(pts))
     assert per_point.shape == (3, 256, lg.FEATURE_DIM) and global_feature.shape == (3, 1024)
     assert t_feat.shape == (3, 64, 64)
-    again = encoder.point_features(pts)
-    torch.testing.assert_close(per_point, again, rtol=0, atol=0)
+    # eval mode: repeatable, and a cloud's features do not depend on the other clouds of its batch
+    torch.testing.assert_close(encoder(lg.normalize_cloud(pts))[0], per_point, rtol=0, atol=0)
+    alone = encoder.point_features(pts[1:2])
+    torch.testing.assert_close(alone, per_point[1:2], rtol=1e-5, atol=1e-5)
 
 
 def test_permutation_symmetry(encoder, rng):

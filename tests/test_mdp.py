@@ -4,6 +4,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from dexrep_warp import quat
 from dexrep_warp.tasks import mdp
 
 
@@ -11,16 +12,16 @@ def test_quaternion_helpers_match_scipy(rng):
     a = Rotation.random(64, random_state=int(rng.integers(1 << 30)))
     b = Rotation.random(64, random_state=int(rng.integers(1 << 30)))
     qa, qb = (torch.tensor(r.as_quat(), dtype=torch.float64) for r in (a, b))
-    np.testing.assert_allclose(mdp.quat_mul(qa, qb).numpy(), (a * b).as_quat(canonical=False), atol=1e-12)
+    np.testing.assert_allclose(quat.quat_mul(qa, qb).numpy(), (a * b).as_quat(canonical=False), atol=1e-12)
     v = rng.normal(size=(64, 3))
-    np.testing.assert_allclose(mdp.quat_rotate(qa, torch.tensor(v)).numpy(), a.apply(v), atol=1e-12)
-    np.testing.assert_allclose(mdp.rotation_distance(qa, qb).numpy(), (a * b.inv()).magnitude(), atol=1e-6)
-    np.testing.assert_allclose(mdp.rotation_distance(qa, qa).numpy(), 0.0, atol=1e-6)
+    np.testing.assert_allclose(quat.quat_rotate(qa, torch.tensor(v)).numpy(), a.apply(v), atol=1e-12)
+    np.testing.assert_allclose(quat.rotation_distance(qa, qb).numpy(), (a * b.inv()).magnitude(), atol=1e-6)
+    np.testing.assert_allclose(quat.rotation_distance(qa, qa).numpy(), 0.0, atol=1e-6)
 
 
 def test_random_quat_is_unit_and_uniform(rng):
     g = torch.Generator().manual_seed(int(rng.integers(1 << 62)))
-    q = mdp.random_quat(20000, g, "cpu")
+    q = quat.random_quat(20000, g, "cpu")
     np.testing.assert_allclose(q.norm(dim=-1).numpy(), 1.0, atol=1e-6)
     assert (q[:, 3] >= 0).all()
     # uniform SO(3): the rotation angle has density (1 - cos t) / pi, mean pi/2 + 2/pi
@@ -31,7 +32,7 @@ def test_random_quat_is_unit_and_uniform(rng):
 def test_reorient_reward_matches_numpy(rng):
     n = 256
     pos = rng.normal(size=(n, 3)) * 0.15
-    spawn = rng.normal(size=(n, 3)) * 0.01
+    goal_pos = rng.normal(size=(n, 3)) * 0.01
     q = Rotation.random(n, random_state=int(rng.integers(1 << 30)))
     goal = Rotation.random(n, random_state=int(rng.integers(1 << 30)))
     # a few exact successes, so the bonus branch is exercised
@@ -41,9 +42,9 @@ def test_reorient_reward_matches_numpy(rng):
     kw = dict(dist_scale=-10.0, rot_eps=0.1, action_penalty=-2e-4, success_tolerance=0.1, success_bonus=250.0,
               fall_distance=0.24, fall_penalty=-5.0)  # fmt: skip
     t = lambda x: torch.tensor(x, dtype=torch.float64)  # noqa: E731
-    out = mdp.reorient_reward(t(pos), t(q.as_quat()), t(spawn), t(goal_q), t(actions), **kw)
+    out = mdp.reorient_reward(t(pos), t(q.as_quat()), t(goal_pos), t(goal_q), t(actions), **kw)
 
-    d = np.linalg.norm(pos - spawn, axis=1)
+    d = np.linalg.norm(pos - goal_pos, axis=1)
     dq = (q * Rotation.from_quat(goal_q).inv()).as_quat()
     theta = 2 * np.arcsin(np.minimum(np.linalg.norm(dq[:, :3], axis=1), 1.0))
     expected = -10 * d + 1 / (np.abs(theta) + 0.1) - 2e-4 * (actions**2).sum(1)

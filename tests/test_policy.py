@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from dexrep_warp.policy import DexRepModel
 
 GROUPS = {"prop": 211, "dexrep": 1080, "localgeo": 1280}
-ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "l2", "batchnorm": True}}
+ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "l2", "standardize": True}}
 
 
 def make_model(rng, batch=32):
@@ -18,7 +18,7 @@ def make_model(rng, batch=32):
                         distribution_cfg={"class_name": "rsl_rl.modules.distribution:GaussianDistribution",
                                           "init_std": 0.8})  # fmt: skip
     model.train()
-    model(obs)  # one train-mode pass moves the BatchNorm statistics off their defaults
+    model.update_normalization(TensorDict({g: 3.0 * v + 1.0 for g, v in obs.items()}, batch_size=[batch]))
     return model.eval(), obs
 
 
@@ -59,3 +59,19 @@ def test_unknown_encoder_group_is_a_clear_error(rng):
     obs = TensorDict({"prop": torch.randn(4, 8)}, batch_size=[4])
     with pytest.raises(ValueError, match="encoders for \\['dexrep'\\]"):
         DexRepModel(obs, {"actor": ["prop"]}, "actor", 2, encoders={"dexrep": {}})
+
+
+def test_localgeo_standardizer_uses_running_statistics_not_the_batch(rng):
+    """In training mode (rollouts, PPO updates) a row's action must not depend on the other rows of its batch,
+    or PPO's old and new log-probabilities disagree; the statistics move only in update_normalization."""
+    model, obs = make_model(rng)
+    std = model.encoders["localgeo"].standardizer
+    np.testing.assert_allclose(std.mean.numpy(), 3.0 * obs["localgeo"].mean(0).numpy() + 1.0, rtol=1e-4, atol=1e-4)
+    model.train()
+    with torch.no_grad():
+        whole = model(obs)
+        first = model(obs[:4])
+    np.testing.assert_allclose(first.numpy(), whole[:4].numpy(), atol=1e-5)
+    before = std.mean.clone()
+    model.update_normalization(obs)
+    assert not torch.allclose(std.mean, before)

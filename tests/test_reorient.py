@@ -12,7 +12,7 @@ import warp as wp
 from scipy.spatial.transform import Rotation
 
 from dexrep_warp import localgeo as lg
-from dexrep_warp.tasks import mdp
+from dexrep_warp import quat
 from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
 from dexrep_warp.tasks.scene import SceneCfg
 
@@ -125,8 +125,14 @@ def test_unstable_env_is_reset_counted_and_not_passed_on(env, rng):
     sc.joint_qd.copy_(qd)
     obs, reward, done, extras = env.step(torch.zeros(E, 20))
     assert done[2] and not extras["time_outs"][2]
-    assert int(extras["log"]["unstable_resets"]) >= 1 and int(env._unstable_total) >= before + 1
-    assert torch.isfinite(reward).all()
+    log = extras["log"]
+    n_unstable = int(log["unstable_resets"])
+    assert n_unstable >= 1 and int(env._unstable_total) >= before + 1
+    assert torch.isfinite(reward).all() and reward[2] == 0
+    # the logged terms leave the unstable world out (it is scored at its goal, which would read as a success)
+    expected_bonus = env.cfg.reward.success_bonus * float((reward > 200).sum()) / (E - n_unstable)
+    assert float(log["reward/success_bonus"]) == pytest.approx(expected_bonus)
+    assert not env.last_episode_success[2]
     for v in obs.values():
         assert torch.isfinite(v).all()
     assert torch.isfinite(sc.joint_qd).all()
@@ -213,7 +219,7 @@ def test_scripted_hand_holds_and_rolls_the_object(env):
         for t in range(90):
             fell |= env.step(policy(t))[2]
         assert not fell.any(), f"{name}: the object fell in envs {fell.nonzero().flatten().tolist()}"
-        rotation[name] = mdp.rotation_distance(sc.body_q[:, sc.object_body, 3:7], start)
+        rotation[name] = quat.rotation_distance(sc.body_q[:, sc.object_body, 3:7], start)
     assert rotation["hold"].mean() < 0.1, rotation  # a round object may still roll a little in a still hand
     assert rotation["roll"].mean() > max(0.1, 3 * rotation["hold"].mean()), rotation
 

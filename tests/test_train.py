@@ -48,6 +48,8 @@ def test_resume_continues_and_refuses_another_configuration(trained):
               f"localgeo_encoder='{encoder}'"]  # fmt: skip
     with pytest.raises(SystemExit, match="trained with obs='dexrep'"):
         run.main([*common, "--obs", "base", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
+    with pytest.raises(SystemExit, match="trained with env.localgeo_mode='cached'"):
+        run.main([*common, "--localgeo_mode", "per_step", "--resume", str(log_dir / "model_1.pt")])
     run.main([*common, "--max_iterations", "3", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
     assert (log_dir / "model_2.pt").is_file()  # iteration 2 follows the resumed iteration 1
 
@@ -60,15 +62,15 @@ def test_unknown_task_and_override_are_clear_errors():
 
 
 def test_eval_and_curves(trained, tmp_path):
-    log_dir, encoder = trained
+    log_dir, _ = trained
     eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
-                      "--device", "cpu", "--out", str(tmp_path), "--video", "--set", "episode_length=20",
-                      f"localgeo_encoder='{encoder}'"])  # fmt: skip
+                      "--device", "cpu", "--out", str(tmp_path), "--video", "--set", "episode_length=20"])  # fmt: skip
     result = json.loads((tmp_path / "eval.json").read_text())
     summary = result["splits"]["test"]["summary"]
     assert summary["objects"] == 12 and summary["episodes"] == 12
     assert 0.0 <= summary["success_rate"] <= 1.0
-    assert len(result["splits"]["test"]["objects"]) == 12
+    # the env is the training one (its encoder, from run_config.json), one episode per object of the split
+    assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
     assert (tmp_path / "rollout_test.gif").stat().st_size > 10000
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])

@@ -28,7 +28,7 @@ import warp as wp
 from scipy.spatial.transform import Rotation
 
 import dexrep_warp as dw
-from dexrep_warp.localgeo import quat_rotate
+from dexrep_warp.quat import quat_rotate
 
 # the bodies of a Shadow model that DexRep reads (plus the palm), named as in the OpenAI MJCF
 _LINKS = dict.fromkeys([k.link for k in dw.SHADOW_HAND.keypoints] + [dw.SHADOW_HAND.anchor.link])
@@ -240,8 +240,11 @@ def main(argv=None):
             }
         )
 
-    # ---- correctness on this device: Warp vs the torch reference, same inputs
+    # ---- correctness on this device: Warp vs the torch reference, same inputs (a failure exits non-zero, after
+    # the figures are written). torch.cdist's matrix-product formula is good to ~1e-5 m in float32 (1e-4 of
+    # sigma_max); nearest indices may differ at ties and voxels at points on faces (float rounding).
     t_ref = None
+    failures = []
     for mode in ("any_point", "near_center"):
         cfg = dataclasses.replace(hand.config, occupancy_mode=mode)
         h = dataclasses.replace(hand, config=cfg)
@@ -265,8 +268,12 @@ def main(argv=None):
         record(f"check_{mode}_max_distance_error", d_err, "scaled distance")
         record(f"check_{mode}_occupancy_voxels_differing", occ_diff, "voxels", total=o_ref.numel())
         record(f"check_{mode}_same_nearest_index", same_idx, "fraction")
-        near = wp.to_torch(ex.nearest_index)
-        record("keypoints_within_sigma", (near >= 0).float().mean().item(), "fraction")
+        if not d_err <= 1e-3:
+            failures.append(f"{mode}: surface distances differ from the torch reference by {d_err:.2e}")
+        if not occ_diff <= 1e-5 * o_ref.numel():
+            failures.append(f"{mode}: {occ_diff} occupancy voxels differ from the torch reference")
+    near = wp.to_torch(ex.nearest_index)
+    record("keypoints_within_sigma", (near >= 0).float().mean().item(), "fraction")
 
     # ---- timings
     def add_row(name, ms_list, note=""):
@@ -359,8 +366,10 @@ def main(argv=None):
     warp_best = results[(best_grids, best_cell)]
     warp_authors = next(r[1] for r in rows if r[0] == "warp_all_features_eager[near_center]")
     warp_paper = next(r[1] for r in rows if r[0] == "warp_all_features_eager[any_point]")
-    record("speedup_vs_torch_any_point", t_paper / warp_best, "x")
-    record("speedup_vs_torch_near_center", t_authors / warp_authors, "x")
+    # eager vs eager (the env launches the features eagerly), and the best captured Warp configuration
+    record("speedup_vs_torch_any_point", t_paper / warp_paper, "x", warp=f"eager, {best_grids}, cell {best_cell}")
+    record("speedup_vs_torch_any_point_best_graph", t_paper / warp_best, "x", warp=f"{best_grids}, cell {best_cell}")
+    record("speedup_vs_torch_near_center", t_authors / warp_authors, "x", warp=f"eager, {best_grids}, cell {best_cell}")
 
     # ---- the floor: bytes that must move per call, at the measured copy bandwidth
     bytes_moved = (
@@ -376,7 +385,7 @@ def main(argv=None):
         f"summary: all features {warp_best:.4f} ms ({'graph' if on_gpu else 'eager'}, {best_grids} grids, "
         f"cell {best_cell}); "
         f"eager any_point {warp_paper:.4f} ms; "
-        f"torch any_point {t_paper:.3f} ms ({t_paper / warp_best:.0f}x); "
+        f"torch any_point {t_paper:.3f} ms ({t_paper / warp_paper:.0f}x eager, {t_paper / warp_best:.0f}x best); "
         f"authors' definition warp {warp_authors:.4f} ms vs torch {t_authors:.3f} ms ({t_authors / warp_authors:.0f}x)"
     )
 
@@ -387,6 +396,8 @@ def main(argv=None):
     lines += [f"| {name} | {med:.4f} | {mn:.4f} | {note} |" for name, med, mn, note in rows]
     (out / "bench_dexrep.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'bench_dexrep.json'} and {out / 'bench_dexrep.md'}")
+    if failures:
+        raise SystemExit("bench_dexrep: CHECK FAILED: " + "; ".join(failures))
 
 
 if __name__ == "__main__":

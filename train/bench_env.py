@@ -9,7 +9,7 @@ Per env count, in one process on one card (CUDA events, median of --reps control
   env[objects fixed]  the same with each env's object kept for the run (no re-draw at reset)
   env+policy the env step plus DexRep actor inference on its observations
   redraw_objects[row copy]  the reset's object re-draw alone; notify_model_changed[set_const] what it replaced
-  env[per_step] the full env step with the authors' per-step Local-Geo encoder (bf16)
+  env[per_step bf16]  the full env step with the authors' per-step Local-Geo encoder (bf16 autocast)
 and the peak GPU memory. Writes bench_env.json (records: name, card, commit, envs, value, unit) and .md.
 """
 

@@ -53,7 +53,7 @@ def main(argv=None):
     torch.manual_seed(0)
     encoder = (load_encoder(args.encoder, dev)[0] if args.encoder else PointNetEncoder().to(dev)).eval()
     torch.backends.cudnn.benchmark = True
-    records, rows = [], []
+    records, rows, failures = [], [], []
     print(f"device {dev} ({card}), {E} envs, commit {args.commit}")
 
     for P in [int(p) for p in args.num_points.split(",")]:
@@ -98,6 +98,11 @@ def main(argv=None):
             common["dtype"] = "bf16" if dtype else "fp32"
             records.append({"name": f"localgeo_step_{name}", "value": round(ms, 4), "unit": "ms", **common})
             records.append({"name": f"localgeo_peak_mem_{name}", "value": round(peak, 3), "unit": "GiB", **common})
+            records.append({"name": f"localgeo_identity_vs_cached_{name}", "value": err, "unit": "max abs", **common})
+            # fp32 must agree up to float (and on the GPU TF32 convolution) rounding; bf16 is only reported
+            scale = float(cached_f_l.abs().max())
+            if mode == "per_step" and dtype is None and not err <= 1e-2 * scale:
+                failures.append(f"{name}: identity-pose per-step rows differ from the cached ones by {err:.2e}")
             del lg
 
     out = Path(args.out)
@@ -112,6 +117,8 @@ def main(argv=None):
     lines += [f"| {n} | {ms:.3f} | {peak:.2f} | {err:.1e} |" for n, ms, peak, err in rows]
     (out / "bench_localgeo.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'bench_localgeo.json'} and .md")
+    if failures:
+        raise SystemExit("bench_localgeo: CHECK FAILED: " + "; ".join(failures))
 
 
 if __name__ == "__main__":

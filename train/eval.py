@@ -3,7 +3,8 @@
     python train/eval.py --checkpoint logs/reorient/dexrep_seed0/model_4999.pt --episodes_per_object 10
 
 Deterministic policy (the mean action), one episode per env, ``--episodes_per_object`` envs per object
-(objects are assigned to envs round-robin). Per object and per split: success rate (final rotation
+(objects assigned round-robin and kept: no re-draw at reset), the env configured as in training (its
+run_config.json, then --set). Per object and per split: success rate (final rotation
 distance < 0.1 rad), successes per episode (goals reached, each re-drawn in place) and mean episode
 reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out); --video
 adds rollout_<split>.gif, a 3-D point rendering of env 0's first 300 steps.
@@ -19,10 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dexrep_warp.tasks import mdp
+from dexrep_warp import quat
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run import apply_overrides  # noqa: E402
+from run import apply_overrides, config_from_dict  # noqa: E402
 
 
 def write_rollout_gif(frames: list[dict], clouds: list, path: Path, fps: int = 30) -> None:
@@ -55,18 +56,19 @@ def write_rollout_gif(frames: list[dict], clouds: list, path: Path, fps: int = 3
     plt.close(fig)
 
 
-def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
-                   video: Path | None = None, video_steps: int = 300):  # fmt: skip
+def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
+                   overrides: list[str] = (), video: Path | None = None, video_steps: int = 300):  # fmt: skip
     from rsl_rl.runners import OnPolicyRunner
 
     from dexrep_warp.assets import manifest as mf
+    from dexrep_warp.tasks import get_task
 
+    task = get_task(run_config["task"])
     names = mf.split_objects(run_config["task"], split)
-    env_cfg = task.env_cfg()
+    env_cfg = apply_overrides(config_from_dict(task.env_cfg(), run_config["env"]), list(overrides))
     env_cfg.device, env_cfg.seed, env_cfg.obs, env_cfg.split = device, seed, run_config["obs"], split
-    env_cfg.num_envs = per_object * len(names)
-    env_cfg.localgeo_mode = run_config["env"].get("localgeo_mode", env_cfg.localgeo_mode)
-    env_cfg.objects = None
+    env_cfg.num_envs, env_cfg.objects = per_object * len(names), None
+    env_cfg.scene.redraw_objects = False  # env e keeps object e % len(names) for the whole evaluation
     env = task.env(env_cfg)
     train_cfg = run_config["train"]
     runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=device)
@@ -83,16 +85,12 @@ def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_obje
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
             actions = policy(obs)
-            # read the episode's state before step() resets the envs that end in it
-            successes_before = env.successes.clone()
             obs, reward, done, extras = env.step(actions)
             live = ~finished
             ep_reward += reward * live
-            now = done & live
-            # the step's theta is gone after the reset; the env logs the final-theta success per finished env
-            theta_ok = env.last_final_success
-            success = torch.where(now, theta_ok.float(), success)
-            goals = torch.where(now, successes_before + env.last_step_success.float(), goals)
+            now = done & live  # this env's (first) episode ends here: the env reports its outcome
+            success = torch.where(now, env.last_episode_success.float(), success)
+            goals = torch.where(now, env.last_episode_goals, goals)
             finished |= done
             if video is not None and step < video_steps:
                 sc = env.scene
@@ -101,7 +99,7 @@ def evaluate_split(task, run_config: dict, checkpoint: str, split: str, per_obje
                     "object": sc.body_q[0, sc.object_body].cpu().numpy(),
                     "object_id": int(sc.object_id[0]),
                     "goal": env.goal_quat[0].cpu().numpy(),
-                    "theta": float(mdp.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0]),
+                    "theta": float(quat.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0]),
                 })  # fmt: skip
             if step % 100 == 0:  # one host read per 100 steps
                 print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
@@ -148,18 +146,13 @@ def main(argv=None):
         raise SystemExit(f"--checkpoint {ckpt}: need the checkpoint and its run_config.json beside it")
     run_config = json.loads(cfg_path.read_text())
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
-    from dexrep_warp.tasks import get_task
-
-    task = get_task(run_config["task"])
-    task_env_cfg = task.env_cfg
-    task = task.__class__(lambda: apply_overrides(task_env_cfg(), args.set), task.env, task.agent)
     results = {"checkpoint": str(ckpt), "obs": run_config["obs"], "task": run_config["task"], "splits": {}}
     out = Path(args.out or ckpt.parent)
     out.mkdir(parents=True, exist_ok=True)
     for split in args.splits.split(","):
         video = out / f"rollout_{split}.gif" if args.video else None
-        summary, rows = evaluate_split(task, run_config, str(ckpt), split, args.episodes_per_object, device,
-                                       args.seed, video)  # fmt: skip
+        summary, rows = evaluate_split(run_config, str(ckpt), split, args.episodes_per_object, device, args.seed,
+                                       args.set, video)  # fmt: skip
         results["splits"][split] = {"summary": summary, "objects": rows}
     (out / "eval.json").write_text(json.dumps(results, indent=1))
     lines = [f"# {run_config['task']} / {run_config['obs']}: {ckpt.name}", "",

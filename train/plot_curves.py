@@ -1,4 +1,4 @@
-"""Training curves from rsl-rl TensorBoard logs: success rate and mean reward vs env steps, one line per run.
+"""Training curves from rsl-rl TensorBoard logs: success rate and mean episode return vs env steps, one line per run.
 
 python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
 """
@@ -9,7 +9,8 @@ import argparse
 import json
 from pathlib import Path
 
-TAGS = {"success rate": "Episode/success_rate", "mean step reward": "Training/mean_reward"}
+# rsl-rl's Training/mean_reward is the mean of per-episode reward sums
+TAGS = {"success rate": "Episode/success_rate", "mean episode return": "Training/mean_reward"}
 
 
 def read_run(log_dir: Path) -> dict[str, tuple[list[float], list[float]]]:

@@ -49,6 +49,25 @@ def apply_overrides(cfg, assignments: list[str]):
     return cfg
 
 
+def config_from_dict(cfg, saved: dict, where: str = "run_config.json"):
+    """Fill the dataclass ``cfg`` (nested) from ``dataclasses.asdict`` output saved as JSON (lists -> tuples)."""
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    for key, value in saved.items():
+        if key not in fields:
+            raise SystemExit(f"{where}: unknown field {key!r} for {type(cfg).__name__} (a run of another version?)")
+        current = getattr(cfg, key)
+        if dataclasses.is_dataclass(current):
+            config_from_dict(current, value, where)
+        else:
+            setattr(cfg, key, tuple(value) if isinstance(value, list) else value)
+    return cfg
+
+
+# a resumed run must feed the network what it was trained on
+RESUME_MUST_MATCH = ("task", "obs", "preset", "env.localgeo_mode", "env.localgeo_encoder", "env.scene.hand",
+                     "env.obs_clip", "env.vel_obs_scale", "env.force_obs_scale")  # fmt: skip
+
+
 class _TimeBudgetReached(Exception):
     pass
 
@@ -118,7 +137,8 @@ def main(argv=None):
     if runner.current_learning_iteration is not None:
         remaining = max(0, args.max_iterations - runner.current_learning_iteration - 1)
     try:
-        runner.learn(num_learning_iterations=remaining, init_at_random_ep_len=args.resume is None)
+        # random episode lengths also on resume: the env is new, its episodes would otherwise end in lockstep
+        runner.learn(num_learning_iterations=remaining, init_at_random_ep_len=True)
     except _TimeBudgetReached:
         it = runner.current_learning_iteration
         runner.save(str(log_dir / f"model_{it}.pt"))
@@ -130,14 +150,21 @@ def check_resume(path: str, run_config: dict) -> None:
     if not Path(path).is_file():
         raise SystemExit(f"--resume {path}: no such checkpoint")
     saved = Path(path).parent / "run_config.json"
-    if saved.is_file():
-        old = json.loads(saved.read_text())
-        for key in ("task", "obs", "preset"):
-            if old.get(key) != run_config[key]:
-                raise SystemExit(
-                    f"--resume {path}: the checkpoint was trained with {key}={old.get(key)!r}, this run has "
-                    f"{key}={run_config[key]!r}; pass --{key} {old.get(key)} or start a new run"
-                )
+    if not saved.is_file():
+        raise SystemExit(f"--resume {path}: no run_config.json beside it; cannot check what it was trained with")
+    old = json.loads(saved.read_text())
+
+    def get(cfg, key):
+        for part in key.split("."):
+            cfg = cfg.get(part) if isinstance(cfg, dict) else None
+        return tuple(cfg) if isinstance(cfg, list) else cfg
+
+    for key in RESUME_MUST_MATCH:
+        was, now = get(old, key), get(run_config, key)
+        if was != now:
+            flag = f"--{key}" if "." not in key else f"--set {key.removeprefix('env.')}=..."
+            raise SystemExit(f"--resume {path}: the checkpoint was trained with {key}={was!r}, this run has "
+                             f"{key}={now!r}; pass {flag} to match or start a new run")  # fmt: skip
 
 
 class ProgressLine:
@@ -154,7 +181,7 @@ class ProgressLine:
         log = getattr(self.env, "last_log", {})
         rew = float(getattr(self.env, "last_reward_mean", float("nan")))
         succ = float(log.get("success_rate", float("nan")))
-        print(f"it {it:5d} | {rate:9.0f} env-steps/s | reward {rew:8.3f} | success {succ:5.3f} | "
+        print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | success {succ:5.3f} | "
               f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
         if self.minutes is not None and now - self.t0 > 60 * self.minutes:
             raise _TimeBudgetReached
