@@ -21,10 +21,18 @@ rm -rf /tmp/dexrep  # this call's checkout, not an earlier call's
 PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation --no-index --target /tmp/dexrep . \
   >"$res/install.log" 2>&1 || { cat "$res/install.log"; exit 4; }
 export PYTHONPATH=/tmp/dexrep:/tmp/site DEXREP_ASSETS=$PWD/assets_usd PYTHONUNBUFFERED=1
+# CUDA binaries prebuilt without a GPU (train/prebuild_cuda_kernels.py; carry .device/warp_cache.tar.xz once
+# per machine): Warp loads a module from it when the module's hash matches and compiles the rest as usual
+if [ -f .device/warp_cache.tar.xz ] && [ ! -d /tmp/warp_cache ]; then
+  mkdir -p /tmp/warp_cache && tar -xJf .device/warp_cache.tar.xz -C /tmp/warp_cache
+fi
+export WARP_CACHE_PATH=/tmp/warp_cache
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-quiet() { grep --line-buffered -v '^Module \|^Warp [0-9]\|^   CUDA\|^   Devices:\|^     "\|^   Kernel cache:\|^     /\|Warning\|warn(\|add_geoms\|_convert_to_mjc'; }
+# the unfiltered output (with Warp's per-module load lines: compiled here, or loaded from the cache) is kept aside
+quiet() { tee -a "$res/unfiltered.log" | grep --line-buffered -v '^Module \|^Warp [0-9]\|^   CUDA\|^   Devices:\|^     "\|^   Kernel cache:\|^     /\|Warning\|warn(\|add_geoms\|_convert_to_mjc'; }
 # split: a returned file may not exceed 16 MiB (a PPO checkpoint is ~21 MB); here: cat JOB.tgz.* | tar -xz -C DIR
-pack() { tar -C /tmp/res -czf - --exclude=checkpoint.pt "$job" | split -b 15m -d -a 1 - "$out/$job.tgz."; ls -la "$out"; }
+pack() { echo "warp modules: $(grep -c "(compiled)" "$res/unfiltered.log") compiled on this machine," \
+  "$(grep -c "(cached)" "$res/unfiltered.log") loaded from the cache"; tar -C /tmp/res -czf - --exclude=checkpoint.pt "$job" | split -b 15m -d -a 1 - "$out/$job.tgz."; ls -la "$out"; }
 case "$what" in
 features)
   DEXREP_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider tests/test_features.py tests/test_inputs.py 2>&1 \
