@@ -105,7 +105,6 @@ class ReorientEnv:
             from dexrep_warp import localgeo as lg
 
             self.dexrep = dw.DexRepExtractor(hand, sc.hand_body_names + ["object"], self.clouds, E)
-
             encoder, _ = lg.load_encoder(cfg.localgeo_encoder or lg.SHIPPED_ENCODER, device=dev)
             self.localgeo = lg.LocalGeoFeatures(encoder, self.clouds, mode=cfg.localgeo_mode)
 
