@@ -34,8 +34,8 @@ class SolverCfg:
     impratio: float = 10.0
     iterations: int = 100
     ls_iterations: int = 50
-    njmax: int = 200  # constraint rows per world
-    nconmax: int = 100  # contacts per world (pooled over worlds); < ~100 overflowed with many-part objects
+    njmax: int = 300  # constraint rows per world (200, Isaac Lab's, overflowed 0.19 % of world-steps on the H100)
+    nconmax: int = 150  # contacts per world (pooled over worlds); 100 overflowed with random actions at 8192 envs
     # A world that overflows njmax / nconmax in a step (its physics dropped constraints) is reset and counted by
     # the task; check_capacity raises when more than this share of world-steps overflowed since its last check
     # (a capacity too small for the scene rather than a rare wedged object).

@@ -35,7 +35,7 @@ pack() { echo "warp modules: $(grep -c "(compiled)" "$res/unfiltered.log") compi
   "$(grep -c "(cached)" "$res/unfiltered.log") loaded from the cache"; tar -C /tmp/res -czf - --exclude=checkpoint.pt "$job" | split -b 15m -d -a 1 - "$out/$job.tgz."; ls -la "$out"; }
 case "$what" in
 features)
-  DEXREP_TEST_DEVICE=cuda:0 python3 -m pytest -q -p no:cacheprovider tests/test_features.py tests/test_inputs.py 2>&1 \
+  DEXREP_TEST_DEVICE=cuda:0 python3 -P -m pytest -q -p no:cacheprovider tests/test_features.py tests/test_inputs.py 2>&1 \
     | tail -15
   for envs in ${3:-8192}; do
     cells=0.005,0.01,0.02,0.04; [ "$envs" = 8192 ] || cells=0.01,0.02
