@@ -33,8 +33,7 @@ def test_bench_dexrep_checks_and_times_every_stage(tmp_path):
     r = records(tmp_path / "bench_dexrep.json")
     # Warp agrees with the torch reference on the same inputs (the benchmark's own check; torch.cdist's
     # matrix-product formula is good to ~1e-5 m in float32, so 1e-3 of sigma_max = 0.1 mm; the exact checks
-    # against scipy's cKDTree are in test_features.py)
-    # (and the benchmark exits non-zero when its checks fail)
+    # against scipy's cKDTree are in test_features.py); main() itself exits non-zero when its checks fail
     for mode in ("any_point", "near_center"):
         assert r[f"check_{mode}_max_distance_error"]["value"] < 1e-3
         assert r[f"check_{mode}_occupancy_voxels_differing"]["value"] == 0
