@@ -3,28 +3,41 @@
 #   bash train/device_bench.sh COMMIT features ["8192 1024"]   # kernel tests on cuda + bench_dexrep + bench_localgeo
 #   bash train/device_bench.sh COMMIT env ["1024,4096,8192"]   # bench_env
 #   bash train/device_bench.sh COMMIT pretrain [MINUTES]       # Local-Geo pre-training (resumes while machine is warm)
-#   bash train/device_bench.sh COMMIT train OBS [MINUTES]      # run.py at 8192 envs (resumes .device_resume/train_OBS/)
+#   bash train/device_bench.sh COMMIT train OBS[,OBS] [MINUTES] # run.py at 8192 envs, one process per OBS on the
+#                                                               # card at once; resumes this machine's last run, else
+#                                                               # a carried .device_resume/train_OBS/
+#   bash train/device_bench.sh COMMIT eval OBS[,OBS] [EPISODES] # eval.py on this machine's last train_OBS checkpoint
 # Installs this checkout beside the bundle first. The machine returns at most 8 files from $OUT, so each job
 # writes $OUT/JOB.log (everything printed: survives a time-out) and, at the end, $OUT/JOB.tgz.0, .1, ... (JSON,
-# md, checkpoints, TensorBoard events) holding the folder JOB/ (JOB: features, env, pretrain, train_dexrep, ...).
+# md, the last PPO checkpoint, TensorBoard events; not the policy exports) holding the folder JOB/ (JOB: features,
+# env, pretrain, train_dexrep, eval_dexrep, ...).
 set -u -o pipefail
 commit=${1:-unknown}
 what=${2:-features}
-job=$what; [ "$what" = train ] && job=train_${3:-dexrep}  # the name of this job's log, archive and folder
+if [ "$what" = train ] || [ "$what" = eval ]; then
+  obs_list=${3:-dexrep}
+  if [ "$obs_list" != "${obs_list%,*}" ]; then  # several runs share the card: one child per observation preset
+    for obs in ${obs_list//,/ }; do bash "$0" "$commit" "$what" "$obs" "${4:-}" & done
+    rc=0; for pid in $(jobs -p); do wait "$pid" || rc=$?; done; exit $rc
+  fi
+fi
+job=$what; [ "$what" = train ] || [ "$what" = eval ] && job=${what}_${3:-dexrep}  # this job's log, archive, folder
 out=${OUT:-/tmp/out}
 res=/tmp/res/$job
-[ "$what" = pretrain ] || rm -rf "$res"  # pre-training resumes from its own checkpoint while the machine is warm
+# pre-training and training resume from their own checkpoints while the machine is warm
+[ "$what" = pretrain ] || [ "$what" = train ] || rm -rf "$res"
 mkdir -p "$out" "$res"
 exec > >(tee -a "$out/$job.log") 2>&1
 test -f /tmp/site/.ok || { echo "machine is fresh: stage the bundle again"; exit 3; }
-rm -rf /tmp/dexrep  # this call's checkout, not an earlier call's
-PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation --no-index --target /tmp/dexrep . \
+pkg=/tmp/dexrep_$job  # this call's checkout, not an earlier call's (one per job: jobs may run side by side)
+rm -rf "$pkg"
+PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation --no-index --target "$pkg" . \
   >"$res/install.log" 2>&1 || { cat "$res/install.log"; exit 4; }
-export PYTHONPATH=/tmp/dexrep:/tmp/site DEXREP_ASSETS=$PWD/assets_usd PYTHONUNBUFFERED=1
+export PYTHONPATH=$pkg:/tmp/site DEXREP_ASSETS=$PWD/assets_usd PYTHONUNBUFFERED=1
 # CUDA binaries prebuilt without a GPU (train/prebuild_cuda_kernels.py; carry .device/warp_cache.tar.xz once
 # per machine): Warp loads a module from it when the module's hash matches and compiles the rest as usual
-if [ -f .device/warp_cache.tar.xz ] && [ ! -d /tmp/warp_cache ]; then
-  mkdir -p /tmp/warp_cache && tar -xJf .device/warp_cache.tar.xz -C /tmp/warp_cache
+if [ -f .device/warp_cache.tar.xz ] && mkdir /tmp/warp_cache 2>/dev/null; then  # mkdir: once, also side by side
+  tar -xJf .device/warp_cache.tar.xz -C /tmp/warp_cache
 fi
 export WARP_CACHE_PATH=/tmp/warp_cache
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
@@ -32,7 +45,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 quiet() { tee -a "$res/unfiltered.log" | grep --line-buffered -v '^Module \|^Warp [0-9]\|^   CUDA\|^   Devices:\|^     "\|^   Kernel cache:\|^     /\|Warning\|warn(\|add_geoms\|_convert_to_mjc'; }
 # split: a returned file may not exceed 16 MiB (a PPO checkpoint is ~21 MB); here: cat JOB.tgz.* | tar -xz -C DIR
 pack() { echo "warp modules: $(grep -c "(compiled)" "$res/unfiltered.log") compiled on this machine," \
-  "$(grep -c "(cached)" "$res/unfiltered.log") loaded from the cache"; tar -C /tmp/res -czf - --exclude=checkpoint.pt "$job" | split -b 15m -d -a 1 - "$out/$job.tgz."; ls -la "$out"; }
+  "$(grep -c "(cached)" "$res/unfiltered.log") loaded from the cache"; tar -C /tmp/res -czf - --exclude=checkpoint.pt --exclude=exported "$job" | split -b 15m -d -a 1 - "$out/$job.tgz."; ls -la "$out"; }
 case "$what" in
 features)
   DEXREP_TEST_DEVICE=cuda:0 python3 -P -m pytest -q -p no:cacheprovider tests/test_features.py tests/test_inputs.py 2>&1 \
@@ -54,13 +67,22 @@ pretrain)
 train)
   obs=${3:-dexrep}
   resume=()
-  last=$(ls -v .device_resume/"$job"/model_*.pt 2>/dev/null | tail -1)  # carried: an earlier call's archive
-  if [ -n "$last" ]; then cp -r .device_resume/"$job"/. "$res/"; resume=(--resume "$res/$(basename "$last")"); fi
+  last=$(ls -v "$res"/model_*.pt 2>/dev/null | tail -1)  # this machine's last call
+  if [ -z "$last" ]; then  # else a carried earlier call's archive
+    last=$(ls -v .device_resume/"$job"/model_*.pt 2>/dev/null | tail -1)
+    [ -n "$last" ] && cp -r .device_resume/"$job"/. "$res/" && last=$res/$(basename "$last")
+  fi
+  [ -n "$last" ] && resume=(--resume "$last")
   python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --minutes "${4:-8}" --log_dir "$res" \
     "${resume[@]}" 2>&1 | quiet
   # keep the newest checkpoint only (what returns is at most 64 MiB)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;
+eval)
+  ckpt=$(ls -v /tmp/res/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)
+  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine"; exit 5; }
+  python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
+  pack ;;
 *)
-  echo "device_bench.sh: unknown job $what (features | env | pretrain | train)"; exit 2 ;;
+  echo "device_bench.sh: unknown job $what (features | env | pretrain | train | eval)"; exit 2 ;;
 esac
