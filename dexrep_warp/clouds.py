@@ -28,6 +28,7 @@ class ObjectClouds:
 
     points, normals: one (P_k, 3) array per object type (P_k >= 1 may differ between types). Normals are
     normalised here; a zero normal is rejected.
+    cell_size: hash-grid cell width, or None for no hash grids (enough for ``nearest_search="scan"``).
     grids: "per_object" (a hash grid per object type) or "grouped" (one grid, a group per type; each
         query then binary-searches its group inside every cell it visits).
     """
@@ -36,7 +37,7 @@ class ObjectClouds:
         self,
         points: Sequence[np.ndarray],
         normals: Sequence[np.ndarray],
-        cell_size: float,
+        cell_size: float | None,
         device=None,
         names: Sequence[str] | None = None,
         grids: str = "per_object",
@@ -47,8 +48,8 @@ class ObjectClouds:
             raise ValueError(f"ObjectClouds: {len(points)} point arrays but {len(normals)} normal arrays")
         if names is not None and len(names) != len(points):
             raise ValueError(f"ObjectClouds: {len(points)} clouds but {len(names)} names")
-        if not (np.isfinite(cell_size) and cell_size > 0):
-            raise ValueError(f"ObjectClouds: cell_size must be positive, got {cell_size!r}")
+        if cell_size is not None and not (np.isfinite(cell_size) and cell_size > 0):
+            raise ValueError(f"ObjectClouds: cell_size must be positive or None, got {cell_size!r}")
         pts, nrm = [], []
         for k, (p, n) in enumerate(zip(points, normals)):
             p = np.asarray(p, dtype=np.float64)
@@ -68,7 +69,7 @@ class ObjectClouds:
 
         self.device = wp.get_device(device)
         self.names = list(names) if names is not None else [f"object_{k}" for k in range(len(pts))]
-        self.cell_size = float(cell_size)
+        self.cell_size = None if cell_size is None else float(cell_size)
         counts = np.array([len(p) for p in pts], dtype=np.int32)
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
         flat = np.concatenate(pts)
@@ -90,6 +91,9 @@ class ObjectClouds:
         if grids not in ("per_object", "grouped"):
             raise ValueError(f"ObjectClouds: grids={grids!r}; use 'per_object' or 'grouped'")
         self.grids = []
+        self.grid_ids = None
+        if self.cell_size is None:
+            return
         if grids == "grouped":
             self._groups = wp.array(groups, dtype=wp.int32, device=self.device)
             dim = _grid_dims(len(flat))
@@ -147,18 +151,18 @@ class WorldClouds:
     """Per-env clouds in the world frame that change every step (e.g. from cameras); rebuilt by update().
 
     Env ``e`` sees cloud ``e``. Each env holds at most ``max_points`` points; ``counts`` says how many of
-    them are valid.
+    them are valid. cell_size None: no hash grid (``nearest_search="scan"``), so update() only copies.
     """
 
-    def __init__(self, num_envs: int, max_points: int, cell_size: float, device=None):
+    def __init__(self, num_envs: int, max_points: int, cell_size: float | None, device=None):
         if num_envs < 1 or max_points < 1:
             raise ValueError(f"WorldClouds: need num_envs >= 1 and max_points >= 1, got {num_envs}, {max_points}")
-        if not (np.isfinite(cell_size) and cell_size > 0):
-            raise ValueError(f"WorldClouds: cell_size must be positive, got {cell_size!r}")
+        if cell_size is not None and not (np.isfinite(cell_size) and cell_size > 0):
+            raise ValueError(f"WorldClouds: cell_size must be positive or None, got {cell_size!r}")
         self.device = wp.get_device(device)
         self.num_clouds = num_envs
         self.max_count = max_points
-        self.cell_size = float(cell_size)
+        self.cell_size = None if cell_size is None else float(cell_size)
         total = num_envs * max_points
         self.points = wp.zeros(total, dtype=wp.vec3, device=self.device)
         self.normals = wp.zeros(total, dtype=wp.vec3, device=self.device)
@@ -168,10 +172,12 @@ class WorldClouds:
         # no bounds are kept for clouds that move every step: queries are never clipped
         self.slot_lower = wp.full(num_envs, wp.vec3(-1.0e30), dtype=wp.vec3, device=self.device)
         self.slot_upper = wp.full(num_envs, wp.vec3(1.0e30), dtype=wp.vec3, device=self.device)
-        dim = _grid_dims(total)
-        self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
-        self.grid.reserve(total, with_groups=True)
-        self.grid_ids = wp.array([self.grid.id], dtype=wp.uint64, device=self.device)
+        self.grid, self.grid_ids = None, None
+        if self.cell_size is not None:
+            dim = _grid_dims(total)
+            self.grid = wp.HashGrid(dim, dim, dim, device=self.device)
+            self.grid.reserve(total, with_groups=True)
+            self.grid_ids = wp.array([self.grid.id], dtype=wp.uint64, device=self.device)
         self.env_slot = wp.array(np.arange(num_envs, dtype=np.int32), dtype=wp.int32, device=self.device)
         self.identity = wp.array(
             np.tile(np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32), (num_envs, 1)),
@@ -180,7 +186,7 @@ class WorldClouds:
         )
 
     def update(self, points, normals, counts=None):
-        """Copy this step's clouds in and rebuild the grid: points, normals (E, max_points) vec3 (or
+        """Copy this step's clouds in and rebuild the grid (if any): points, normals (E, max_points) vec3 (or
         (E, max_points, 3) float32 torch tensors); counts (E,) int32, default all valid. Graph-capturable."""
         shape = (self.num_clouds, self.max_count)
         points = as_warp(points, wp.vec3, shape, "WorldClouds.update points", self.device)
@@ -198,4 +204,5 @@ class WorldClouds:
             outputs=[self.points, self.normals, self._groups],
             device=self.device,
         )
-        self.grid.build(self.points, self.cell_size, groups=self._groups)
+        if self.grid is not None:
+            self.grid.build(self.points, self.cell_size, groups=self._groups)

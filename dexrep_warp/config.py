@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 SURFACE_LAYOUTS = ("normals_first", "interleaved")
 OCCUPANCY_MODES = ("any_point", "near_center")
+NEAREST_SEARCHES = ("scan", "hashgrid")
 
 
 @dataclass(frozen=True)
@@ -23,8 +24,11 @@ class DexRepConfig:
         (per keypoint [d, nx, ny, nz], the order of the paper's equation).
     occupancy_mode: "any_point" (paper: a voxel is 1 when any cloud point lies in it) or "near_center"
         (authors' code: 1 when a cloud point lies within voxel_size / 2 of the voxel centre).
-    cell_size: Hash-grid cell width; None picks voxel_size (train/bench_dexrep.py sweeps it; not yet tuned on a GPU).
-    first_search_radius: First radius of the nearest-point search (it doubles up to sigma_max); None picks
+    nearest_search: How Surface finds each keypoint's nearest point, both exact: "scan" (every point of
+        the env's cloud, split over several threads per keypoint) or "hashgrid" (``wp.HashGrid`` queries with a
+        radius growing up to sigma_max). docs/benchmarks.md measures both (issue 2).
+    cell_size: Hash-grid cell width for "hashgrid"; None picks voxel_size.
+    first_search_radius: First radius of the hash-grid search (it doubles up to sigma_max); None picks
         the cell size.
     """
 
@@ -34,6 +38,7 @@ class DexRepConfig:
     normalize_distance: bool = True
     surface_layout: str = "normals_first"
     occupancy_mode: str = "any_point"
+    nearest_search: str = "scan"
     cell_size: float | None = None
     first_search_radius: float | None = None
 
@@ -48,6 +53,8 @@ class DexRepConfig:
             raise ValueError(f"DexRepConfig.surface_layout={self.surface_layout!r}; use one of {SURFACE_LAYOUTS}")
         if self.occupancy_mode not in OCCUPANCY_MODES:
             raise ValueError(f"DexRepConfig.occupancy_mode={self.occupancy_mode!r}; use one of {OCCUPANCY_MODES}")
+        if self.nearest_search not in NEAREST_SEARCHES:
+            raise ValueError(f"DexRepConfig.nearest_search={self.nearest_search!r}; use one of {NEAREST_SEARCHES}")
         for name in ("cell_size", "first_search_radius"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):

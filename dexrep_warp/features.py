@@ -57,9 +57,18 @@ class DexRepExtractor:
         local_geo (E, D n): filled by :meth:`gather_local_geo`.
 
     For handover, make one extractor per hand over the same clouds.
+
+    scan_splits: threads per keypoint of the "scan" search (each scans every scan_splits-th point).
     """
 
-    def __init__(self, hand: HandSpec, body_names: Sequence[str], clouds: ObjectClouds | WorldClouds, num_envs: int):
+    def __init__(
+        self,
+        hand: HandSpec,
+        body_names: Sequence[str],
+        clouds: ObjectClouds | WorldClouds,
+        num_envs: int,
+        scan_splits: int = 8,
+    ):
         if not isinstance(clouds, (ObjectClouds, WorldClouds)):
             raise ValueError(
                 f"DexRepExtractor: clouds must be ObjectClouds or WorldClouds, got {type(clouds).__name__}"
@@ -68,6 +77,12 @@ class DexRepExtractor:
             raise ValueError(f"DexRepExtractor: num_envs must be a positive int, got {num_envs!r}")
         if hand.num_keypoints == 0:
             raise ValueError(f"DexRepExtractor: hand {hand.name!r} has no keypoints")
+        if not (isinstance(scan_splits, int) and scan_splits >= 1):
+            raise ValueError(f"DexRepExtractor: scan_splits must be a positive int, got {scan_splits!r}")
+        if hand.config.nearest_search == "hashgrid" and clouds.grid_ids is None:
+            raise ValueError(
+                "DexRepExtractor: nearest_search='hashgrid' needs clouds built with a cell_size (got cell_size=None)"
+            )
         if isinstance(clouds, WorldClouds) and clouds.num_clouds != num_envs:
             raise ValueError(f"DexRepExtractor: WorldClouds holds {clouds.num_clouds} envs, num_envs is {num_envs}")
         self.hand = hand
@@ -92,6 +107,9 @@ class DexRepExtractor:
         self.occupancy = wp.zeros((num_envs, cfg.num_voxels), dtype=wp.float32, device=self.device)
         self.nearest_index = wp.full((num_envs, n), -1, dtype=wp.int32, device=self.device)
         self.keypoints = wp.zeros((num_envs, n), dtype=wp.vec3, device=self.device)
+        if cfg.nearest_search == "scan":  # per-split candidates of the scan, reduced by a second kernel
+            self._candidate_d2 = wp.zeros((num_envs, n, scan_splits), dtype=wp.float32, device=self.device)
+            self._candidate_local = wp.zeros((num_envs, n, scan_splits), dtype=wp.int32, device=self.device)
         self.local_geo: wp.array | None = None
         self._env_slot: wp.array | None = None  # env -> cloud of the last compute(), for the gather
         self._checked_inputs = False
@@ -140,41 +158,58 @@ class DexRepExtractor:
             self._check_values_once(body_q, env_slot, cloud_to_world)
         self._env_slot = env_slot
         cfg, c = self.config, self.clouds
-        wp.launch(
-            K.surface_kernel,
-            dim=(self.num_envs, self.num_keypoints),
-            inputs=[
-                c.grid_ids, c.points, c.normals, c.slot_start, c.slot_lower, c.slot_upper,
-                env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
-                cfg.sigma_max, cfg.search_radius, 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0,
-                int(cfg.surface_layout == "normals_first"),
-            ],
-            outputs=[self.surface, self.nearest_index, self.keypoints],
-            device=self.device,
-        )  # fmt: skip
-        if cfg.occupancy_mode == "any_point":
-            self.occupancy.zero_()
+        E, n = self.num_envs, self.num_keypoints
+        distance_scale = 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0
+        normals_first = int(cfg.surface_layout == "normals_first")
+        if cfg.nearest_search == "scan":
             wp.launch(
-                K.occupancy_any_point_kernel,
-                dim=(self.num_envs, c.max_count),
+                K.nearest_scan_kernel,
+                dim=self._candidate_d2.shape,
                 inputs=[
-                    c.points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q,
-                    self.anchor_body, self.anchor_offset, 1.0 / cfg.voxel_size, cfg.resolution,
+                    c.points, c.slot_start, c.slot_count, c.slot_lower, c.slot_upper, env_slot, cloud_to_world,
+                    body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max,
                 ],
-                outputs=[self.occupancy],
+                outputs=[self._candidate_d2, self._candidate_local],
+                device=self.device,
+            )  # fmt: skip
+            wp.launch(
+                K.surface_from_candidates_kernel,
+                dim=(E, n),
+                inputs=[
+                    self._candidate_d2, self._candidate_local, c.normals, c.slot_start, env_slot, cloud_to_world,
+                    body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max, distance_scale, normals_first,
+                ],
+                outputs=[self.surface, self.nearest_index, self.keypoints],
                 device=self.device,
             )  # fmt: skip
         else:
             wp.launch(
-                K.occupancy_near_center_kernel,
-                dim=(self.num_envs, cfg.num_voxels),
+                K.surface_kernel,
+                dim=(E, n),
                 inputs=[
-                    c.grid_ids, c.points, c.slot_start, c.slot_lower, c.slot_upper, env_slot, cloud_to_world, body_q,
-                    self.anchor_body, self.anchor_offset, cfg.voxel_size, cfg.resolution,
+                    c.grid_ids, c.points, c.normals, c.slot_start, c.slot_lower, c.slot_upper,
+                    env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
+                    cfg.sigma_max, cfg.search_radius, distance_scale, normals_first,
                 ],
-                outputs=[self.occupancy],
+                outputs=[self.surface, self.nearest_index, self.keypoints],
                 device=self.device,
             )  # fmt: skip
+        # both occupancy definitions scatter the cloud's points into the voxels (O(points) per env)
+        self.occupancy.zero_()
+        if cfg.occupancy_mode == "any_point":
+            occupancy_kernel, voxel_arg = K.occupancy_any_point_kernel, 1.0 / cfg.voxel_size
+        else:
+            occupancy_kernel, voxel_arg = K.occupancy_near_center_kernel, cfg.voxel_size
+        wp.launch(
+            occupancy_kernel,
+            dim=(E, c.max_count),
+            inputs=[
+                c.points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q,
+                self.anchor_body, self.anchor_offset, voxel_arg, cfg.resolution,
+            ],
+            outputs=[self.occupancy],
+            device=self.device,
+        )  # fmt: skip
 
     def gather_local_geo(self, point_features) -> wp.array:
         """Fill and return local_geo (E, D n): each keypoint's nearest point's feature row, zeros if none.

@@ -58,6 +58,134 @@ def cloud_index_base(grids: wp.array(dtype=wp.uint64), slot_start: wp.array(dtyp
     return slot_start[s]
 
 
+@wp.func
+def store_nearest(
+    e: int,
+    j: int,
+    n: int,
+    local: int,
+    d2: float,
+    s: int,
+    to_world: wp.transform,
+    cloud_normals: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    sigma_max: float,
+    distance_scale: float,
+    normals_first: int,
+    surface: wp.array2d(dtype=wp.float32),
+    nearest_local: wp.array2d(dtype=wp.int32),
+):
+    """Write keypoint j's Surface entry from its nearest point (``local`` within cloud s, -1 for none)."""
+    dist = sigma_max
+    normal = wp.vec3(0.0)
+    found = int(-1)
+    if local >= 0 and d2 <= sigma_max * sigma_max:
+        dist = wp.sqrt(d2)
+        normal = wp.quat_rotate(wp.transform_get_rotation(to_world), cloud_normals[slot_start[s] + local])
+        found = local
+    nearest_local[e, j] = found
+    d_out = dist * distance_scale
+    if normals_first != 0:
+        surface[e, 3 * j + 0] = normal[0]
+        surface[e, 3 * j + 1] = normal[1]
+        surface[e, 3 * j + 2] = normal[2]
+        surface[e, 3 * n + j] = d_out
+    else:
+        surface[e, 4 * j + 0] = d_out
+        surface[e, 4 * j + 1] = normal[0]
+        surface[e, 4 * j + 2] = normal[1]
+        surface[e, 4 * j + 3] = normal[2]
+
+
+@wp.func
+def box_distance_sq(q: wp.vec3, lower: wp.vec3, upper: wp.vec3) -> float:
+    """Squared distance from q to the box [lower, upper] (0 inside)."""
+    d = wp.max(wp.max(lower - q, q - upper), wp.vec3(0.0))
+    return wp.length_sq(d)
+
+
+@wp.kernel
+def nearest_scan_kernel(
+    cloud_points: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    slot_count: wp.array(dtype=wp.int32),
+    slot_lower: wp.array(dtype=wp.vec3),
+    slot_upper: wp.array(dtype=wp.vec3),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    sigma_max: float,
+    # outputs
+    candidate_d2: wp.array3d(dtype=wp.float32),
+    candidate_local: wp.array3d(dtype=wp.int32),
+):
+    """One thread per (env, keypoint, split k): the nearest of cloud points k, k + S, k + 2S, ... (S splits).
+
+    An exact linear scan. With sigma_max about the size of a hand-held object, a hash-grid sphere of
+    radius sigma_max holds most of the cloud anyway; the scan reads the points in order instead (the
+    threads of a warp belong to one or two envs, so their reads coalesce or broadcast) and has no
+    divergent cell loop. The S splits give the GPU enough threads. A keypoint whose distance to the
+    cloud's bounding box exceeds sigma_max skips the scan: no point can be within range.
+    """
+    e, j, k = wp.tid()
+    splits = candidate_d2.shape[2]
+    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    s = env_slot[e]
+    q = wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+    best = int(-1)
+    best_d2 = FLOAT_MAX
+    # NaN fails the test, so a non-finite pose finds nothing
+    if box_distance_sq(q, slot_lower[s], slot_upper[s]) <= sigma_max * sigma_max:
+        start = slot_start[s]
+        count = slot_count[s]
+        i = k
+        while i < count:
+            d2 = wp.length_sq(cloud_points[start + i] - q)
+            if d2 < best_d2:  # strict: the smallest index of this split on ties
+                best_d2 = d2
+                best = i
+            i += splits
+    candidate_d2[e, j, k] = best_d2
+    candidate_local[e, j, k] = best
+
+
+@wp.kernel
+def surface_from_candidates_kernel(
+    candidate_d2: wp.array3d(dtype=wp.float32),
+    candidate_local: wp.array3d(dtype=wp.int32),
+    cloud_normals: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    sigma_max: float,
+    distance_scale: float,
+    normals_first: int,
+    # outputs
+    surface: wp.array2d(dtype=wp.float32),
+    nearest_local: wp.array2d(dtype=wp.int32),
+    keypoints_world: wp.array2d(dtype=wp.vec3),
+):
+    """One thread per (env, keypoint): the best of the scan's split candidates (smallest index on ties)."""
+    e, j = wp.tid()
+    n = keypoint_body.shape[0]
+    keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    best = int(-1)
+    best_d2 = FLOAT_MAX
+    for k in range(candidate_d2.shape[2]):
+        i = candidate_local[e, j, k]
+        d2 = candidate_d2[e, j, k]
+        if i >= 0 and (d2 < best_d2 or (d2 == best_d2 and i < best)):
+            best_d2 = d2
+            best = i
+    store_nearest(e, j, n, best, best_d2, env_slot[e], cloud_to_world[e], cloud_normals, slot_start, sigma_max,
+                  distance_scale, normals_first, surface, nearest_local)  # fmt: skip
+
+
 @wp.kernel
 def surface_kernel(
     grids: wp.array(dtype=wp.uint64),
@@ -80,7 +208,7 @@ def surface_kernel(
     nearest_local: wp.array2d(dtype=wp.int32),
     keypoints_world: wp.array2d(dtype=wp.vec3),
 ):
-    """One thread per (env, keypoint): exact nearest cloud point within ``sigma_max``.
+    """One thread per (env, keypoint): exact nearest cloud point within ``sigma_max``, from hash-grid queries.
 
     The search radius starts at ``first_radius`` and doubles up to ``sigma_max`` while nothing is found; a
     round ends the search once its best distance is within its own radius, because every point inside that
@@ -126,26 +254,11 @@ def surface_kernel(
             else:
                 r = wp.min(2.0 * r, sigma_max)
 
-    dist = sigma_max
-    normal = wp.vec3(0.0)
     local = int(-1)
-    if best >= 0 and best_d2 <= sigma_max * sigma_max:
-        dist = wp.sqrt(best_d2)
-        normal = wp.quat_rotate(wp.transform_get_rotation(to_world), cloud_normals[best])
+    if best >= 0:
         local = best - slot_start[s]
-
-    nearest_local[e, j] = local
-    d_out = dist * distance_scale
-    if normals_first != 0:
-        surface[e, 3 * j + 0] = normal[0]
-        surface[e, 3 * j + 1] = normal[1]
-        surface[e, 3 * j + 2] = normal[2]
-        surface[e, 3 * n + j] = d_out
-    else:
-        surface[e, 4 * j + 0] = d_out
-        surface[e, 4 * j + 1] = normal[0]
-        surface[e, 4 * j + 2] = normal[1]
-        surface[e, 4 * j + 3] = normal[2]
+    store_nearest(e, j, n, local, best_d2, s, to_world, cloud_normals, slot_start, sigma_max, distance_scale,
+                  normals_first, surface, nearest_local)  # fmt: skip
 
 
 @wp.kernel
@@ -189,11 +302,9 @@ def occupancy_any_point_kernel(
 
 @wp.kernel
 def occupancy_near_center_kernel(
-    grids: wp.array(dtype=wp.uint64),
     cloud_points: wp.array(dtype=wp.vec3),
     slot_start: wp.array(dtype=wp.int32),
-    slot_lower: wp.array(dtype=wp.vec3),
-    slot_upper: wp.array(dtype=wp.vec3),
+    slot_count: wp.array(dtype=wp.int32),
     env_slot: wp.array(dtype=wp.int32),
     cloud_to_world: wp.array(dtype=wp.transform),
     body_q: wp.array2d(dtype=wp.transform),
@@ -203,38 +314,46 @@ def occupancy_near_center_kernel(
     resolution: int,
     occupancy: wp.array2d(dtype=wp.float32),
 ):
-    """One thread per (env, voxel): 1 when a cloud point lies within voxel_size / 2 of the voxel centre.
+    """One thread per (env, cloud point): mark every voxel whose centre lies within voxel_size / 2 of it.
 
-    This is the authors' code's definition (a shell test around each centre; points in voxel corners are
-    missed). Flattened x-major: voxel (i, j, k) is column (i * R + j) * R + k.
+    This is the authors' code's definition (a ball around each centre; points in voxel corners are
+    missed), scattered like the paper's: the ball is inscribed in its voxel, so a point can only be near
+    the centre of its own voxel, or of a neighbour when it lies on their shared face -- per axis the
+    voxels floor(g) - 1 and floor(g), g being the point in voxel units. ``occupancy`` must be zeroed
+    first. Flattened x-major: voxel (i, j, k) is column (i * R + j) * R + k.
     """
-    e, v = wp.tid()
-    ix = v // (resolution * resolution)
-    iy = (v // resolution) % resolution
-    iz = v % resolution
-    half = 0.5 * float(resolution)
-    c_anchor = wp.vec3(
-        (float(ix) + 0.5 - half) * voxel_size,
-        (float(iy) + 0.5 - half) * voxel_size,
-        (float(iz) + 0.5 - half) * voxel_size,
-    )
-    anchor = body_q[e, anchor_body] * anchor_offset
-    world_to_cloud = wp.transform_inverse(cloud_to_world[e])
-    q = wp.transform_point(world_to_cloud * anchor, c_anchor)
-
+    e, i = wp.tid()
     s = env_slot[e]
-    reach = 0.5 * voxel_size
-    occupied = float(0.0)
-    if vec3_is_finite(q):
-        center, half = clipped_query(q, reach, slot_lower[s], slot_upper[s])
-        if half >= 0.0:
-            base = cloud_index_base(grids, slot_start, s)
-            query = cloud_query(grids, s, center, half + QUERY_PAD)
-            k = int(0)
-            while wp.hash_grid_query_next(query, k):
-                if wp.length_sq(cloud_points[base + k] - q) <= reach * reach:
-                    occupied = 1.0
-    occupancy[e, v] = occupied
+    if i >= slot_count[s]:
+        return
+    anchor = body_q[e, anchor_body] * anchor_offset
+    cloud_to_anchor = wp.transform_inverse(anchor) * cloud_to_world[e]
+    p = wp.transform_point(cloud_to_anchor, cloud_points[slot_start[s] + i])
+    half = 0.5 * float(resolution)
+    g = p / voxel_size + wp.vec3(half)
+    res = float(resolution)
+    # NaN fails every comparison, so non-finite poses mark nothing
+    if not (g[0] >= -1.0 and g[0] <= res + 1.0 and g[1] >= -1.0 and g[1] <= res + 1.0):
+        return
+    if not (g[2] >= -1.0 and g[2] <= res + 1.0):
+        return
+    reach_sq = 0.25 * voxel_size * voxel_size
+    fx = int(wp.floor(g[0]))
+    fy = int(wp.floor(g[1]))
+    fz = int(wp.floor(g[2]))
+    for ix in range(fx - 1, fx + 1):
+        for iy in range(fy - 1, fy + 1):
+            for iz in range(fz - 1, fz + 1):
+                inside = ix >= 0 and ix < resolution and iy >= 0 and iy < resolution and iz >= 0
+                if inside and iz < resolution:
+                    c = wp.vec3(
+                        (float(ix) + 0.5 - half) * voxel_size,
+                        (float(iy) + 0.5 - half) * voxel_size,
+                        (float(iz) + 0.5 - half) * voxel_size,
+                    )
+                    if wp.length_sq(p - c) <= reach_sq:
+                        # every writer stores the same value, so the race is benign
+                        occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0
 
 
 @wp.kernel

@@ -17,6 +17,8 @@ from dexrep_warp import reference as ref
 NUM_ENVS = 64
 PAPER = dw.DexRepConfig.paper("reorient")
 AUTHORS = dw.DexRepConfig.authors(surface_layout="interleaved", normalize_distance=False)
+HASHGRID = dataclasses.replace(PAPER, nearest_search="hashgrid")
+SEARCHES = ("scan", "hashgrid")
 
 
 def poison(ex: dw.DexRepExtractor):
@@ -93,8 +95,14 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
 
 @pytest.mark.parametrize(
     "cfg, grids",
-    [(PAPER, "per_object"), (AUTHORS, "per_object"), (PAPER, "grouped"), (AUTHORS, "grouped")],
-    ids=["paper", "authors", "paper-grouped", "authors-grouped"],
+    [
+        (PAPER, "per_object"),
+        (AUTHORS, "per_object"),
+        (HASHGRID, "per_object"),
+        (HASHGRID, "grouped"),
+        (dataclasses.replace(AUTHORS, nearest_search="hashgrid"), "grouped"),
+    ],
+    ids=["paper", "authors", "paper-hashgrid", "paper-hashgrid-grouped", "authors-hashgrid-grouped"],
 )
 def test_random_scenes_match_reference(rng, cfg, grids):
     hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
@@ -127,12 +135,17 @@ def test_torch_inputs_and_per_env_features(rng):
     check_against_reference(ex, clouds, obj, ids, bodies, features)
 
 
-def test_world_clouds_rebuilt_per_step(rng):
-    """Per-env world-frame clouds with different valid counts give the reference's answer too."""
-    clouds = object_clouds(rng, PAPER, num_points=512)
+@pytest.mark.parametrize("search", SEARCHES)
+def test_world_clouds_rebuilt_per_step(rng, search):
+    """Per-env world-frame clouds with different valid counts give the reference's answer too (the scan
+    needs no hash grid, so its clouds are built without one)."""
+    cfg = dataclasses.replace(PAPER, nearest_search=search)
+    clouds = object_clouds(rng, cfg, num_points=512)
     obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
-    world = dw.WorldClouds(NUM_ENVS, clouds.max_count, PAPER.hash_cell_size, device=DEVICE)
-    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, world, NUM_ENVS)
+    cell = cfg.hash_cell_size if search == "hashgrid" else None
+    world = dw.WorldClouds(NUM_ENVS, clouds.max_count, cell, device=DEVICE)
+    assert (world.grid is None) == (search == "scan")
+    ex = dw.DexRepExtractor(dataclasses.replace(dw.SHADOW_HAND, config=cfg), BODY_NAMES, world, NUM_ENVS)
     for step in range(2):  # the second update must replace the first cloud entirely
         if step:
             obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
@@ -177,8 +190,9 @@ def _single_body_hand(cfg, keypoints):
     return dw.HandSpec("probe", tuple(dw.Keypoint("probe", tuple(k)) for k in keypoints), dw.Keypoint("probe"), cfg)
 
 
-def test_one_point_cloud_exact_distances():
-    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False)
+@pytest.mark.parametrize("search", SEARCHES)
+def test_one_point_cloud_exact_distances(search):
+    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search=search)
     point = np.array([[0.013, -0.017, 0.034]])
     clouds = dw.ObjectClouds([point], [np.array([[0.0, 0.0, 2.0]])], cfg.hash_cell_size, device=DEVICE)
     # keypoints at distances 0 (on the point), 0.05, just inside and just outside sigma_max
@@ -194,10 +208,11 @@ def test_one_point_cloud_exact_distances():
     assert occ.sum() == 1 and occ[6, 3, 8] == 1  # floor(p / l_v + 5) = floor(6.3, 3.3, 8.4)
 
 
-def test_points_and_keypoints_on_cell_and_voxel_faces():
+@pytest.mark.parametrize("search", SEARCHES)
+def test_points_and_keypoints_on_cell_and_voxel_faces(search):
     """Dyadic sizes make every coordinate exact in float32, so faces are hit exactly."""
     lv = 2.0**-6  # 0.015625 m voxels, also the hash-grid cell
-    cfg = dw.DexRepConfig(sigma_max=0.125, voxel_size=lv, normalize_distance=False)
+    cfg = dw.DexRepConfig(sigma_max=0.125, voxel_size=lv, normalize_distance=False, nearest_search=search)
     ticks = np.arange(-6, 7) * lv  # includes both outer faces at +-5 l_v and one voxel beyond
     grid = np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), -1).reshape(-1, 3)
     normals = np.tile([1.0, 0.0, 0.0], (len(grid), 1))
@@ -230,6 +245,15 @@ def test_points_and_keypoints_on_cell_and_voxel_faces():
     ex2 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], clouds, 1)
     ex2.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
     np.testing.assert_array_equal(ex2.occupancy.numpy(), 0.0)
+    # ... while a point on the centre of a face shared by two voxels is exactly l_v / 2 from both centres:
+    # both are marked (voxel (4, 2, 7) and (5, 2, 7): x = 0 is the face between i = 4 and 5)
+    face_centre = np.array([[0.0, (2.5 - 5) * lv, (7.5 - 5) * lv]])
+    one = dw.ObjectClouds([face_centre], [normals[:1]], cfg.hash_cell_size, device=DEVICE)
+    ex3 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], one, 1)
+    ex3.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    expect = np.zeros((10, 10, 10))
+    expect[4, 2, 7] = expect[5, 2, 7] = 1.0
+    np.testing.assert_array_equal(ex3.occupancy.numpy()[0].reshape(10, 10, 10), expect)
 
 
 @pytest.mark.parametrize("axis", ["identity", "x", "y", "z"])
@@ -286,6 +310,30 @@ def test_repeatable(rng):
     ex.compute(*args)
     for a, b in zip(first, (ex.surface.numpy(), ex.occupancy.numpy(), ex.nearest_index.numpy())):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("splits", [1, 3, 64])
+def test_scan_splits_give_the_same_answer(rng, splits):
+    """The scan's result does not depend on how many threads share a keypoint (3 does not divide the
+    cloud sizes; 64 leaves some splits of the one-point cloud empty); exact ties between equidistant
+    points (a cloud with each point twice) resolve to the smallest index in every split layout."""
+    clouds = object_clouds(rng, PAPER, num_points=256)
+    slices = [slice(s, s + c) for s, c in zip(clouds.starts_host, clouds.counts_host)]
+    pts, nrm = clouds.points.numpy(), clouds.normals.numpy()
+    twice = lambda a: [np.repeat(a[k], 2, axis=0) for k in slices]  # noqa: E731
+    doubled = dw.ObjectClouds(twice(pts), twice(nrm), None, device=DEVICE)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=splits)
+    base.compute(*args)
+    poison(ex)
+    ex.compute(*args)
+    near = ex.nearest_index.numpy()
+    np.testing.assert_array_equal(near, base.nearest_index.numpy())
+    np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
+    assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
+    check_against_reference(ex, doubled, obj, ids, bodies, context=f"{splits} splits")
 
 
 def test_sample_surface_points_lie_on_the_mesh():

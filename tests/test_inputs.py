@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -45,6 +47,18 @@ def test_unknown_hand_and_bad_config():
         dw.DexRepConfig(occupancy_mode="dense")
     with pytest.raises(ValueError, match="unknown task"):
         dw.DexRepConfig.paper("juggle")
+    with pytest.raises(ValueError, match="nearest_search='kdtree'"):
+        dw.DexRepConfig(nearest_search="kdtree")
+
+
+def test_hashgrid_search_needs_clouds_with_a_grid():
+    clouds = dw.ObjectClouds([np.zeros((1, 3))], [np.ones((1, 3))], None, device=DEVICE)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(CFG, nearest_search="hashgrid"))
+    with pytest.raises(ValueError, match="needs clouds built with a cell_size") as e:
+        dw.DexRepExtractor(hand, BODY_NAMES, clouds, 2)
+    one_line(e)
+    with pytest.raises(ValueError, match="scan_splits must be a positive int"):
+        dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 2, scan_splits=0)
 
 
 @pytest.mark.parametrize(

@@ -194,7 +194,8 @@ def main(argv=None):
     ap.add_argument("--feature_dim", type=int, default=64)
     ap.add_argument("--reps", type=int, default=50)
     ap.add_argument("--device", default=None, help="cuda:0 (default when available) or cpu")
-    ap.add_argument("--cell_sizes", default="0.005,0.01,0.02,0.04", help="hash-grid cell widths to compare (m)")
+    ap.add_argument("--cell_sizes", default="0.01,0.02,0.04,0.08", help="hash-grid cell widths to compare (m)")
+    ap.add_argument("--scan_splits", default="1,4,8,16,32", help="threads per keypoint of the scan to compare")
     ap.add_argument("--out", default=os.environ.get("OUT", "."), help="folder for bench_dexrep.json/.md")
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     ap.add_argument("--seed", type=int, default=0)
@@ -245,11 +246,12 @@ def main(argv=None):
     # sigma_max); nearest indices may differ at ties and voxels at points on faces (float rounding).
     t_ref = None
     failures = []
-    for mode in ("any_point", "near_center"):
-        cfg = dataclasses.replace(hand.config, occupancy_mode=mode)
+    for mode, search in (("any_point", "scan"), ("near_center", "scan"), ("any_point", "hashgrid")):
+        cfg = dataclasses.replace(hand.config, occupancy_mode=mode, nearest_search=search)
         h = dataclasses.replace(hand, config=cfg)
         clouds = dw.ObjectClouds(points, normals, cfg.hash_cell_size, device=dev)
         ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
+        label = mode if search == "scan" else f"{mode}_{search}"
         ex.compute(body_q, obj, ids)
         ex.gather_local_geo(features)
         wp.synchronize()
@@ -262,16 +264,16 @@ def main(argv=None):
         occ_diff = (o_wp != o_ref).sum().item()
         lg_same = ((l_wp == l_ref).all(dim=1)).float().mean().item()
         print(
-            f"check {mode:11s}: max |d_warp - d_torch| {d_err:.2e} (scaled), same nearest index {same_idx:.5f}, "
+            f"check {label:18s}: max |d_warp - d_torch| {d_err:.2e} (scaled), same nearest index {same_idx:.5f}, "
             f"occupancy voxels that differ {occ_diff} of {o_ref.numel()}, envs with equal f_l {lg_same:.5f}"
         )
-        record(f"check_{mode}_max_distance_error", d_err, "scaled distance")
-        record(f"check_{mode}_occupancy_voxels_differing", occ_diff, "voxels", total=o_ref.numel())
-        record(f"check_{mode}_same_nearest_index", same_idx, "fraction")
+        record(f"check_{label}_max_distance_error", d_err, "scaled distance")
+        record(f"check_{label}_occupancy_voxels_differing", occ_diff, "voxels", total=o_ref.numel())
+        record(f"check_{label}_same_nearest_index", same_idx, "fraction")
         if not d_err <= 1e-3:
-            failures.append(f"{mode}: surface distances differ from the torch reference by {d_err:.2e}")
+            failures.append(f"{label}: surface distances differ from the torch reference by {d_err:.2e}")
         if not occ_diff <= 1e-5 * o_ref.numel():
-            failures.append(f"{mode}: {occ_diff} occupancy voxels differ from the torch reference")
+            failures.append(f"{label}: {occ_diff} occupancy voxels differ from the torch reference")
     near = wp.to_torch(ex.nearest_index)
     record("keypoints_within_sigma", (near >= 0).float().mean().item(), "fraction")
 
@@ -283,42 +285,48 @@ def main(argv=None):
         print(f"{name:48s} median {med:9.4f} ms  min {min(ms_list):9.4f} ms  {note}")
         return med
 
-    results = {}
+    # the nearest-point search variants: the scan with S threads per keypoint, hash grids of each cell width
+    variants = {f"scan_splits{k}": ("scan", None, "per_object", int(k)) for k in args.scan_splits.split(",")}
     for grids in ("per_object", "grouped"):
         for cell in [float(c) for c in args.cell_sizes.split(",")]:
-            cfg = dataclasses.replace(hand.config, cell_size=cell)
-            h = dataclasses.replace(hand, config=cfg)
-            clouds = dw.ObjectClouds(points, normals, cell, device=dev, grids=grids)
-            ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
+            variants[f"hashgrid_{grids}_cell{cell}"] = ("hashgrid", cell, grids, 8)
 
-            def step(ex=ex):
-                ex.compute(body_q, obj, ids)
-                ex.gather_local_geo(features)
+    def build(variant, **cfg_changes):
+        search, cell, grids, splits = variants[variant]
+        cfg = dataclasses.replace(hand.config, nearest_search=search, cell_size=cell, **cfg_changes)
+        clouds = dw.ObjectClouds(points, normals, cell, device=dev, grids=grids)
+        return dw.DexRepExtractor(dataclasses.replace(hand, config=cfg), SHADOW_BODIES, clouds, E, scan_splits=splits)
 
-            step()
-            name = f"warp_all_features_{grids}_cell{cell}"
-            if on_gpu:
-                with wp.ScopedCapture(device=dev, force_module_load=False) as cap:
-                    step()
-                # warp's stream is not torch's: launch on torch's current stream for event timing
-                stream = wp.stream_from_torch(torch.cuda.current_stream(dev))
-                ms = timer(lambda g=cap.graph, s=stream: wp.capture_launch(g, stream=s), args.reps)
-                results[(grids, cell)] = add_row(name + "_graph", ms)
-            else:
-                results[(grids, cell)] = add_row(name, timer(step, args.reps))
-    best_grids, best_cell = min(results, key=results.get)
-    print(f"fastest: {best_grids} grids, hash-grid cell {best_cell} m")
-    record("best_cell_size", best_cell, "m", grids=best_grids)
+    results = {}
+    for variant in variants:
+        ex = build(variant)
 
-    # per stage with the best cell (eager launches on torch's stream)
-    cfg = dataclasses.replace(hand.config, cell_size=best_cell)
+        def step(ex=ex):
+            ex.compute(body_q, obj, ids)
+            ex.gather_local_geo(features)
+
+        step()
+        name = f"warp_all_features_{variant}"
+        if on_gpu:
+            with wp.ScopedCapture(device=dev, force_module_load=False) as cap:
+                step()
+            # warp's stream is not torch's: launch on torch's current stream for event timing
+            stream = wp.stream_from_torch(torch.cuda.current_stream(dev))
+            ms = timer(lambda g=cap.graph, s=stream: wp.capture_launch(g, stream=s), args.reps)
+            results[variant] = add_row(name + "_graph", ms)
+        else:
+            results[variant] = add_row(name, timer(step, args.reps))
+    best = min(results, key=results.get)
+    best_hashgrid = min((v for v in results if v.startswith("hashgrid")), key=results.get)
+    print(f"fastest: {best}; fastest hash grid: {best_hashgrid}")
+    record("best_search", results[best], "ms", variant=best)
+
+    # per stage with the best variant (eager launches on torch's stream)
     stage_ctx = wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(dev))) if on_gpu else None
     if stage_ctx:
         stage_ctx.__enter__()
     for mode in ("any_point", "near_center"):
-        h = dataclasses.replace(hand, config=dataclasses.replace(cfg, occupancy_mode=mode))
-        clouds = dw.ObjectClouds(points, normals, best_cell, device=dev, grids=best_grids)
-        ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
+        ex = build(best, occupancy_mode=mode)
         ex.compute(body_q, obj, ids)
         ex.gather_local_geo(features)
         add_row(f"warp_compute_surface+occupancy[{mode}]", timer(lambda ex=ex: ex.compute(body_q, obj, ids), args.reps))
@@ -338,17 +346,20 @@ def main(argv=None):
                 per_kernel.setdefault(res.name, []).append(res.elapsed)
             for name, ms in per_kernel.items():
                 add_row(f"stage[{mode}] {name}", ms, "per-kernel GPU time")
-    # per-step world-frame clouds: rebuild the grid every step (the camera-cloud path)
-    world = dw.WorldClouds(E, P, best_cell, device=dev)
-    ex_w = dw.DexRepExtractor(dataclasses.replace(hand, config=cfg), SHADOW_BODIES, world, E)
+    # per-step world-frame clouds (the camera-cloud path): copied in every step; the hash grid is rebuilt too
     cloud_w = (quat_rotate(obj[:, None, 3:], t_ref.cloud[ids]) + obj[:, None, :3]).contiguous()
     normal_w = quat_rotate(obj[:, None, 3:], t_ref.normals[ids]).contiguous()
-    world.update(cloud_w, normal_w)
-    ex_w.compute(body_q)
-    add_row(
-        "warp_world_clouds_rebuild+all_features",
-        timer(lambda: (world.update(cloud_w, normal_w), ex_w.compute(body_q)), max(5, args.reps // 5)),
-    )
+    for variant in (best, best_hashgrid):
+        search, cell, _, splits = variants[variant]
+        world = dw.WorldClouds(E, P, cell, device=dev)
+        cfg = dataclasses.replace(hand.config, nearest_search=search, cell_size=cell)
+        ex_w = dw.DexRepExtractor(dataclasses.replace(hand, config=cfg), SHADOW_BODIES, world, E, scan_splits=splits)
+        world.update(cloud_w, normal_w)
+        ex_w.compute(body_q)
+        add_row(
+            f"warp_world_clouds_update+surface+occupancy[{variant}]",
+            timer(lambda w=world, x=ex_w: (w.update(cloud_w, normal_w), x.compute(body_q)), max(5, args.reps // 5)),
+        )
     if stage_ctx:
         stage_ctx.__exit__(None, None, None)
 
@@ -363,17 +374,17 @@ def main(argv=None):
         timer(lambda: t_ref(body_q, obj, ids, "near_center"), ref_reps),
         "cdist surface and occupancy (authors)",
     )
-    warp_best = results[(best_grids, best_cell)]
+    warp_best = results[best]
     warp_authors = next(r[1] for r in rows if r[0] == "warp_all_features_eager[near_center]")
     warp_paper = next(r[1] for r in rows if r[0] == "warp_all_features_eager[any_point]")
     # eager vs eager (the env launches the features eagerly), and the best captured Warp configuration
-    record("speedup_vs_torch_any_point", t_paper / warp_paper, "x", warp=f"eager, {best_grids}, cell {best_cell}")
-    record("speedup_vs_torch_any_point_best_graph", t_paper / warp_best, "x", warp=f"{best_grids}, cell {best_cell}")
-    record("speedup_vs_torch_near_center", t_authors / warp_authors, "x", warp=f"eager, {best_grids}, cell {best_cell}")
+    record("speedup_vs_torch_any_point", t_paper / warp_paper, "x", warp=f"eager, {best}")
+    record("speedup_vs_torch_any_point_best_graph", t_paper / warp_best, "x", warp=f"graph, {best}")
+    record("speedup_vs_torch_near_center", t_authors / warp_authors, "x", warp=f"eager, {best}")
 
     # ---- the floor: bytes that must move per call, at the measured copy bandwidth
     bytes_moved = (
-        4 * E * (4 * n + cfg.num_voxels + n + 3 * n + D * n) + 4 * E * n * D + 28 * E * (len(SHADOW_BODIES) + 1)
+        4 * E * (4 * n + hand.config.num_voxels + n + 3 * n + D * n) + 4 * E * n * D + 28 * E * (len(SHADOW_BODIES) + 1)
     )
     if on_gpu:
         bw = measured_bandwidth(dev)
@@ -382,8 +393,7 @@ def main(argv=None):
         record("memory_floor_all_features", floor_ms, "ms", bytes=bytes_moved)
         print(f"floor: {bytes_moved / 1e6:.1f} MB moved per call at {bw:.0f} GB/s = {floor_ms:.4f} ms")
     print(
-        f"summary: all features {warp_best:.4f} ms ({'graph' if on_gpu else 'eager'}, {best_grids} grids, "
-        f"cell {best_cell}); "
+        f"summary: all features {warp_best:.4f} ms ({'graph' if on_gpu else 'eager'}, {best}); "
         f"eager any_point {warp_paper:.4f} ms; "
         f"torch any_point {t_paper:.3f} ms ({t_paper / warp_paper:.0f}x eager, {t_paper / warp_best:.0f}x best); "
         f"authors' definition warp {warp_authors:.4f} ms vs torch {t_authors:.3f} ms ({t_authors / warp_authors:.0f}x)"

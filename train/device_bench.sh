@@ -31,8 +31,9 @@ exec > >(tee -a "$out/$job.log") 2>&1
 test -f /tmp/site/.ok || { echo "machine is fresh: stage the bundle again"; exit 3; }
 pkg=/tmp/dexrep_$job  # this call's checkout, not an earlier call's (one per job: jobs may run side by side)
 rm -rf "$pkg"
-PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation --no-index --target "$pkg" . \
-  >"$res/install.log" 2>&1 || { cat "$res/install.log"; exit 4; }
+# flock: the build writes build/ and *.egg-info into this tree, so side-by-side jobs install one at a time
+flock /tmp/dexrep_install.lock env PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation \
+  --no-index --target "$pkg" . >"$res/install.log" 2>&1 || { cat "$res/install.log"; exit 4; }
 export PYTHONPATH=$pkg:/tmp/site DEXREP_ASSETS=$PWD/assets_usd PYTHONUNBUFFERED=1
 # CUDA binaries prebuilt without a GPU (train/prebuild_cuda_kernels.py; carry .device/warp_cache.tar.xz once
 # per machine): Warp loads a module from it when the module's hash matches and compiles the rest as usual
@@ -51,7 +52,7 @@ features)
   DEXREP_TEST_DEVICE=cuda:0 python3 -P -m pytest -q -p no:cacheprovider tests/test_features.py tests/test_inputs.py 2>&1 \
     | tail -15
   for envs in ${3:-8192}; do
-    cells=0.005,0.01,0.02,0.04; [ "$envs" = 8192 ] || cells=0.01,0.02
+    cells=0.01,0.02,0.04,0.08; [ "$envs" = 8192 ] || cells=0.04,0.08
     python3 train/bench_dexrep.py --num_envs "$envs" --cell_sizes "$cells" --commit "$commit" --out "$res/envs$envs" \
       2>&1 | quiet
   done
