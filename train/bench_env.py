@@ -39,6 +39,49 @@ def time_steps(fn, reps: int) -> float:
     return statistics.median(time_cuda(fn, reps, warmup=5) if ON_GPU else time_cpu(fn, reps))
 
 
+def profile_env_step(env, env_step, path: Path, steps: int = 10) -> None:
+    """Where an env step's time goes: torch profiler over a few steps, each part of the step a named range
+    (CPU time to issue it, GPU time of the kernels it launched: Warp's too, as CUPTI sees every kernel)."""
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    def named(label, fn):
+        def wrapped(*a, **k):
+            with record_function(label):
+                return fn(*a, **k)
+
+        return wrapped
+
+    parts = {"scene.simulate": env.scene, "_unstable": env, "_log": env, "_reset_envs": env,
+             "_compute_features": env, "_observations": env}  # fmt: skip
+    for name, owner in parts.items():
+        attr = name.split(".")[-1]
+        setattr(owner, attr, named(f"step.{name}", getattr(owner, attr)))
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if ON_GPU else [])
+    try:
+        env_step()
+        with profile(activities=activities) as prof:
+            for _ in range(steps):
+                with record_function("step.total"):
+                    env_step()
+            if ON_GPU:
+                torch.cuda.synchronize()
+        sort = "device_time_total" if ON_GPU else "cpu_time_total"
+        ranges = [e for e in prof.key_averages() if e.key.startswith("step.")]
+        lines = [f"{steps} env steps, {env.num_envs} envs; per step: CPU ms to issue, GPU ms of its kernels"]
+        for e in sorted(ranges, key=lambda e: -e.cpu_time_total):
+            lines.append(f"{e.key:28s} cpu {e.cpu_time_total / 1e3 / steps:8.3f} ms  "
+                         f"gpu {e.device_time_total / 1e3 / steps:8.3f} ms")  # fmt: skip
+        table = prof.key_averages().table(sort_by=sort, row_limit=40)
+        path.write_text("\n".join(lines) + "\n\n" + table)
+        print("\n".join(lines), flush=True)
+    except Exception as e:  # a profiler failure must not cost the figures
+        traceback.print_exc()
+        print(f"profile_env_step: FAILED: {type(e).__name__}: {e}", flush=True)
+    finally:
+        for name, owner in parts.items():
+            delattr(owner, name.split(".")[-1])  # back to the class's methods
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--num_envs", default="1024,4096,8192")
@@ -175,6 +218,7 @@ def main(argv=None):
             env.step(a)
 
         stage("env+policy", env_policy)
+        profile_env_step(env, env_step, out / f"profile_env_{E}.txt")
         per_step = lg.LocalGeoFeatures(env.localgeo.encoder, env.clouds, mode="per_step", chunk=2048,
                                        dtype=torch.bfloat16)  # fmt: skip
         cached, env.localgeo = env.localgeo, per_step

@@ -7,6 +7,7 @@
 #                                                               # card at once; resumes this machine's last run, else
 #                                                               # a carried .device_resume/train_OBS/
 #   bash train/device_bench.sh COMMIT eval OBS[,OBS] [EPISODES] # eval.py on this machine's last train_OBS checkpoint
+#                                                               # (else the carried .device_resume/train_OBS/)
 # Installs this checkout beside the bundle first. The machine returns at most 8 files from $OUT, so each job
 # writes $OUT/JOB.log (everything printed: survives a time-out) and, at the end, $OUT/JOB.tgz.0, .1, ... (JSON,
 # md, the last PPO checkpoint, TensorBoard events; not the policy exports) holding the folder JOB/ (JOB: features,
@@ -56,7 +57,7 @@ features)
     python3 train/bench_dexrep.py --num_envs "$envs" --cell_sizes "$cells" --commit "$commit" --out "$res/envs$envs" \
       2>&1 | quiet
   done
-  python3 train/bench_localgeo.py --commit "$commit" --out "$res/localgeo" 2>&1 | quiet
+  [ "${SKIP_LOCALGEO:-0}" = 1 ] || python3 train/bench_localgeo.py --commit "$commit" --out "$res/localgeo" 2>&1 | quiet
   pack ;;
 env)
   python3 train/bench_env.py --num_envs "${3:-1024,4096,8192}" --commit "$commit" --out "$res" 2>&1 | quiet
@@ -80,8 +81,9 @@ train)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;
 eval)
-  ckpt=$(ls -v /tmp/res/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)
-  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine"; exit 5; }
+  ckpt=$(ls -v /tmp/res/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)  # this machine's last run
+  [ -n "$ckpt" ] || ckpt=$(ls -v .device_resume/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)  # carried
+  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine or in .device_resume/"; exit 5; }
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
 *)

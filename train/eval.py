@@ -72,7 +72,11 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     env = task.env(env_cfg)
     train_cfg = run_config["train"]
     runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=device)
-    runner.load(checkpoint, load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False})
+    runner.load(
+        checkpoint,
+        load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False},
+        map_location=device,
+    )  # a GPU-trained checkpoint evaluates on the CPU too
     policy = runner.get_inference_policy(device)
     E = env.num_envs
     finished = torch.zeros(E, dtype=torch.bool, device=env.device)

@@ -1,4 +1,5 @@
-"""Training curves from rsl-rl TensorBoard logs: success rate and mean episode return vs env steps, one line per run.
+"""Training curves from rsl-rl TensorBoard logs vs env steps, one line per run: success rate, episode return,
+goals reached per episode and rotation distance.
 
 python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
 """
@@ -9,8 +10,14 @@ import argparse
 import json
 from pathlib import Path
 
-# rsl-rl's Training/mean_reward is the mean of per-episode reward sums
-TAGS = {"success rate": "Episode/success_rate", "mean episode return": "Training/mean_reward"}
+# rsl-rl's Training/mean_reward is the mean of per-episode reward sums; early in training, goals reached per
+# episode and the rotation distance move long before the final-pose success rate does
+TAGS = {
+    "success rate": "Episode/success_rate",
+    "mean episode return": "Training/mean_reward",
+    "goals reached per episode": "Episode/successes_per_episode",
+    "mean rotation distance to goal (rad)": "Episode/mean_theta",
+}
 
 
 def read_run(log_dir: Path) -> dict[str, tuple[list[float], list[float]]]:
@@ -39,7 +46,8 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(TAGS), figsize=(6 * len(TAGS), 4))
+    fig, axes = plt.subplots(2, (len(TAGS) + 1) // 2, figsize=(12, 8))
+    axes = axes.ravel()
     for d in map(Path, args.log_dirs):
         curves = read_run(d)
         for ax, label in zip(axes, TAGS):

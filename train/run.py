@@ -129,7 +129,7 @@ def main(argv=None):
 
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device=args.device)
     if args.resume:
-        runner.load(args.resume)
+        runner.load(args.resume, map_location=args.device)
         print(f"resumed from {args.resume} (iteration {runner.current_learning_iteration})")
     progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes)
     runner.iteration_callbacks.append(progress)
