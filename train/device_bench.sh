@@ -7,7 +7,8 @@
 #                                                               # card at once; resumes this machine's last run, else
 #                                                               # a carried .device_resume/train_OBS/
 #   bash train/device_bench.sh COMMIT eval OBS[,OBS] [EPISODES] # eval.py on this machine's last train_OBS checkpoint
-#                                                               # (else the carried .device_resume/train_OBS/)
+#                                                               # (else a carried $CKPT_DIR/train_OBS/, default
+#                                                               # .device_resume)
 # Installs this checkout beside the bundle first. The machine returns at most 8 files from $OUT, so each job
 # writes $OUT/JOB.log (everything printed: survives a time-out) and, at the end, $OUT/JOB.tgz.0, .1, ... (JSON,
 # md, the last PPO checkpoint, TensorBoard events; not the policy exports) holding the folder JOB/ (JOB: features,
@@ -82,8 +83,9 @@ train)
   pack ;;
 eval)
   ckpt=$(ls -v /tmp/res/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)  # this machine's last run
-  [ -n "$ckpt" ] || ckpt=$(ls -v .device_resume/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)  # carried
-  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine or in .device_resume/"; exit 5; }
+  carried=${CKPT_DIR:-.device_resume}  # e.g. .device_eval: actor-only copies, small enough to travel with the bundle
+  [ -n "$ckpt" ] || ckpt=$(ls -v "$carried"/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)
+  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine or in $carried/"; exit 5; }
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
 *)
