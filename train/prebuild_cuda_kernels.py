@@ -1,6 +1,6 @@
 """Compile, without a GPU, the CUDA binaries of the Warp modules the env and the benchmarks use (sm_90: H100, H200).
 
-    python train/prebuild_cuda_kernels.py --out .device/warp_cache.tar.xz
+    python train/prebuild_cuda_kernels.py --out .device/warp_cache.tar.xz   # only modules the archive lacks
 
 A fresh GPU machine otherwise compiles every mujoco_warp, Newton and DexRep module before its first step. This
 runs the reorientation env on Warp's CPU device (every train- and test-split object, resets with object
@@ -46,6 +46,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default=".device/warp_cache.tar.xz")
     ap.add_argument("--arch", type=int, default=90, help="CUDA compute capability (90: H100 and H200)")
+    ap.add_argument("--rebuild", action="store_true", help="compile every module, not only those --out lacks")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
@@ -56,18 +57,29 @@ def main(argv=None):
         exercise_env(split)
     loaded = [m for m in user_modules.values() if m.execs]
     print(f"exercised the env in {time.time() - t0:.0f} s: {len(loaded)} Warp modules loaded", flush=True)
+    out = Path(args.out)
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) / "cache"  # WARP_CACHE_PATH on the device: Warp reads <it>/<version>/<module id>/
+        cache.mkdir()
+        if out.is_file() and not args.rebuild:  # a module whose hash is unchanged keeps its binaries
+            subprocess.run(["tar", "-xJf", str(out.resolve()), "-C", str(cache)], check=True)
+        wanted = set()
         for k, module in enumerate(sorted(loaded, key=lambda m: m.name)):
             t = time.time()
             module_dir = cache / wp.config.version / module.get_module_identifier()
+            wanted.add(module_dir.name)
+            if module_dir.is_dir() and {f.suffix for f in module_dir.iterdir()} >= {".ptx", ".cubin"}:
+                print(f"  [{k + 1}/{len(loaded)}] {module.name}: unchanged", flush=True)
+                continue
             for use_ptx in (True, False):  # the device loads PTX when its driver is at least NVRTC's version
                 wp.compile_aot_module(module, arch=args.arch, module_dir=module_dir, use_ptx=use_ptx)
             print(f"  [{k + 1}/{len(loaded)}] {module.name}: {time.time() - t:.1f} s", flush=True)
+        for old in (cache / wp.config.version).iterdir():  # modules of older hashes
+            if old.name not in wanted:
+                subprocess.run(["rm", "-rf", str(old)], check=True)
         for f in cache.rglob("*"):  # keep what the device loads; the CPU objects and sources are not needed
             if f.is_file() and f.suffix not in (".ptx", ".cubin", ".meta"):
                 f.unlink()
-        out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         subprocess.run(["tar", "-cJf", str(out.resolve()), "-C", str(cache), "."], check=True)
     size = out.stat().st_size / 2**20
