@@ -66,3 +66,9 @@ def test_bench_env_runs_every_stage(tmp_path):
     for stage in stages:
         assert r[f"env_step_ms[{stage}]"]["value"] > 0, stage
     assert r["env_vs_physics_throughput"]["value"] > 0
+    # the per-part breakdown of an env step covers the step: each part took time, and together no more than it
+    parts = {n[len("env_step_part_ms[") : -1]: v["value"] for n, v in r.items() if n.startswith("env_step_part_ms[")}
+    assert set(bench_env.ENV_STEP_PARTS) | {"other", "total"} <= set(parts)
+    assert all(parts[p] > 0 for p in bench_env.ENV_STEP_PARTS)
+    assert sum(parts[p] for p in bench_env.ENV_STEP_PARTS) <= parts["total"] * 1.01
+    assert "step.scene.simulate" in (tmp_path / "profile_env_4.txt").read_text()

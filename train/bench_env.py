@@ -39,47 +39,105 @@ def time_steps(fn, reps: int) -> float:
     return statistics.median(time_cuda(fn, reps, warmup=5) if ON_GPU else time_cpu(fn, reps))
 
 
-def profile_env_step(env, env_step, path: Path, steps: int = 10) -> None:
-    """Where an env step's time goes: torch profiler over a few steps, each part of the step a named range
-    (CPU time to issue it, GPU time of the kernels it launched: Warp's too, as CUPTI sees every kernel)."""
+ENV_STEP_PARTS = ("scene.simulate", "_unstable", "_log", "_reset_envs", "_compute_features", "_observations")
+
+
+def _wrap_parts(env, wrap) -> list:
+    """Replace each part of ReorientEnv._step (an env or scene method) by wrap(label, method); returns the owners."""
+    owners = []
+    for name in ENV_STEP_PARTS:
+        owner = env.scene if name.startswith("scene.") else env
+        attr = name.split(".")[-1]
+        setattr(owner, attr, wrap(name, getattr(owner, attr)))
+        owners.append((owner, attr))
+    return owners
+
+
+def _unwrap_parts(owners) -> None:
+    for owner, attr in owners:
+        delattr(owner, attr)  # back to the class's method
+
+
+def breakdown_env_step(env, env_step, path: Path, steps: int = 20) -> dict[str, float]:
+    """Where an env step's time goes: ms per step in each part of ReorientEnv._step, and the rest ("other":
+    clamping and scaling actions, the reward, goal refresh).
+
+    On the GPU, CUDA events around each part on the env's stream: a part's time is its span on the GPU
+    timeline, so it includes any wait for the CPU to issue its kernels (a launch-bound part shows here as
+    long as its CPU time). Then a torch-profiler pass over a few steps, written to ``path``: per part the CPU
+    time to issue it and the GPU time of its kernels (Warp's too, as CUPTI sees every kernel), and the
+    kernel table.
+    """
     from torch.profiler import ProfilerActivity, profile, record_function
+
+    spans: dict[str, list] = {name: [] for name in ENV_STEP_PARTS}
+
+    def timed(label, fn):
+        def wrapped(*a, **k):
+            if ON_GPU:
+                start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+                start.record()
+                out = fn(*a, **k)
+                end.record()
+                spans[label].append((start, end))
+            else:
+                t0 = time.perf_counter()
+                out = fn(*a, **k)
+                wp.synchronize()
+                spans[label].append(1e3 * (time.perf_counter() - t0))
+            return out
+
+        return wrapped
+
+    parts: dict[str, float] = {}
+    owners = _wrap_parts(env, timed)
+    try:
+        env_step()
+        for v in spans.values():
+            v.clear()
+        total = statistics.fmean(time_cuda(env_step, steps, warmup=0) if ON_GPU else time_cpu(env_step, steps, 0))
+        for name, v in spans.items():
+            ms = [a.elapsed_time(b) for a, b in v] if ON_GPU else v
+            parts[name] = sum(ms) / steps
+        parts["other"] = total - sum(parts.values())
+        parts["total"] = total
+    finally:
+        _unwrap_parts(owners)
 
     def named(label, fn):
         def wrapped(*a, **k):
-            with record_function(label):
+            with record_function(f"step.{label}"):
                 return fn(*a, **k)
 
         return wrapped
 
-    parts = {"scene.simulate": env.scene, "_unstable": env, "_log": env, "_reset_envs": env,
-             "_compute_features": env, "_observations": env}  # fmt: skip
-    for name, owner in parts.items():
-        attr = name.split(".")[-1]
-        setattr(owner, attr, named(f"step.{name}", getattr(owner, attr)))
-    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if ON_GPU else [])
+    owners = _wrap_parts(env, named)
     try:
-        env_step()
+        activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if ON_GPU else [])
+        prof_steps = 5
         with profile(activities=activities) as prof:
-            for _ in range(steps):
+            for _ in range(prof_steps):
                 with record_function("step.total"):
                     env_step()
             if ON_GPU:
                 torch.cuda.synchronize()
-        sort = "device_time_total" if ON_GPU else "cpu_time_total"
+        how = "on the GPU timeline (CUDA events" if ON_GPU else "(wall clock, a sync after each part"
+        lines = [f"{env.num_envs} envs. Time of each part of the env step {how}, mean of {steps} steps):"]
+        lines += [f"  {name:20s} {ms:8.3f} ms" for name, ms in parts.items()]
+        lines.append(f"torch profiler, {prof_steps} steps: CPU ms to issue each part, GPU ms of its kernels, per step")
         ranges = [e for e in prof.key_averages() if e.key.startswith("step.")]
-        lines = [f"{steps} env steps, {env.num_envs} envs; per step: CPU ms to issue, GPU ms of its kernels"]
         for e in sorted(ranges, key=lambda e: -e.cpu_time_total):
-            lines.append(f"{e.key:28s} cpu {e.cpu_time_total / 1e3 / steps:8.3f} ms  "
-                         f"gpu {e.device_time_total / 1e3 / steps:8.3f} ms")  # fmt: skip
-        table = prof.key_averages().table(sort_by=sort, row_limit=40)
+            lines.append(f"  {e.key:26s} cpu {e.cpu_time_total / 1e3 / prof_steps:8.3f} ms  "
+                         f"gpu {e.device_time_total / 1e3 / prof_steps:8.3f} ms")  # fmt: skip
+        table = prof.key_averages().table(sort_by="device_time_total" if ON_GPU else "cpu_time_total", row_limit=40)
         path.write_text("\n".join(lines) + "\n\n" + table)
         print("\n".join(lines), flush=True)
     except Exception as e:  # a profiler failure must not cost the figures
         traceback.print_exc()
-        print(f"profile_env_step: FAILED: {type(e).__name__}: {e}", flush=True)
+        print(f"breakdown_env_step: profiler FAILED: {type(e).__name__}: {e}", flush=True)
     finally:
-        for name, owner in parts.items():
-            delattr(owner, name.split(".")[-1])  # back to the class's methods
+        _unwrap_parts(owners)
+    return parts
 
 
 def main(argv=None):
@@ -218,7 +276,12 @@ def main(argv=None):
             env.step(a)
 
         stage("env+policy", env_policy)
-        profile_env_step(env, env_step, out / f"profile_env_{E}.txt")
+        try:
+            for part, ms in breakdown_env_step(env, env_step, out / f"profile_env_{E}.txt").items():
+                record(f"env_step_part_ms[{part}]", E, ms, "ms")
+        except Exception as e:
+            traceback.print_exc()
+            print(f"[{E} envs] breakdown: FAILED: {type(e).__name__}: {e}", flush=True)
         per_step = lg.LocalGeoFeatures(env.localgeo.encoder, env.clouds, mode="per_step", chunk=2048,
                                        dtype=torch.bfloat16)  # fmt: skip
         cached, env.localgeo = env.localgeo, per_step
