@@ -183,6 +183,14 @@ def save_encoder(path, encoder: PointNetEncoder, meta: dict | None = None, half:
 SHIPPED_ENCODER = Path(__file__).resolve().parent / "weights" / "localgeo_encoder.pt"
 
 
+def encoder_digest(path) -> str:
+    """SHA-256 (first 16 hex digits) of a weights file: a run records it, so that resuming or evaluating
+    with other Local-Geo weights (its observations would change) is caught."""
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
 def load_encoder(path, device="cpu") -> tuple[PointNetEncoder, dict]:
     """The encoder (eval mode) and its metadata; a one-line ValueError for a missing or mismatched file."""
     path = Path(path)

@@ -54,6 +54,22 @@ def test_resume_continues_and_refuses_another_configuration(trained):
     assert (log_dir / "model_2.pt").is_file()  # iteration 2 follows the resumed iteration 1
 
 
+def test_other_localgeo_weights_are_refused(trained, tmp_path):
+    """The same weights path with other contents (e.g. a re-trained shipped encoder) changes the observations."""
+    log_dir, encoder = trained
+    cfg = json.loads((log_dir / "run_config.json").read_text())
+    assert cfg["localgeo_encoder_sha256"] == lg.encoder_digest(encoder)
+    other = tmp_path / "run"
+    other.mkdir()
+    (other / "model_1.pt").write_bytes((log_dir / "model_1.pt").read_bytes())
+    (other / "run_config.json").write_text(json.dumps({**cfg, "localgeo_encoder_sha256": "0" * 16}))
+    with pytest.raises(SystemExit, match="trained with localgeo_encoder_sha256='0000000000000000'"):
+        run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
+                  f"localgeo_encoder='{encoder}'", "--resume", str(other / "model_1.pt")])  # fmt: skip
+    with pytest.raises(SystemExit, match="trained with Local-Geo weights sha256 0000000000000000"):
+        eval_script.main(["--checkpoint", str(other / "model_1.pt"), "--device", "cpu", "--splits", "test"])
+
+
 def test_unknown_task_and_override_are_clear_errors():
     with pytest.raises(ValueError, match="unknown task 'juggle'"):
         run.main(["--task", "juggle", "--device", "cpu"])

@@ -23,7 +23,7 @@ import torch
 from dexrep_warp import quat
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run import apply_overrides, config_from_dict  # noqa: E402
+from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
 
 
 def write_rollout_gif(frames: list[dict], clouds: list, path: Path, fps: int = 30) -> None:
@@ -69,6 +69,10 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     env_cfg.device, env_cfg.seed, env_cfg.obs, env_cfg.split = device, seed, run_config["obs"], split
     env_cfg.num_envs, env_cfg.objects = per_object * len(names), None
     env_cfg.scene.redraw_objects = False  # env e keeps object e % len(names) for the whole evaluation
+    trained_with, now = run_config.get("localgeo_encoder_sha256"), localgeo_digest(env_cfg)
+    if trained_with is not None and trained_with != now:  # runs before this check was added record none
+        raise SystemExit(f"--checkpoint {checkpoint}: trained with Local-Geo weights sha256 {trained_with}, these are "
+                         f"{now}; pass --set localgeo_encoder=<the weights it was trained with>")  # fmt: skip
     env = task.env(env_cfg)
     train_cfg = run_config["train"]
     runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=device)

@@ -64,8 +64,18 @@ def config_from_dict(cfg, saved: dict, where: str = "run_config.json"):
 
 
 # a resumed run must feed the network what it was trained on
-RESUME_MUST_MATCH = ("task", "obs", "preset", "env.localgeo_mode", "env.localgeo_encoder", "env.scene.hand",
-                     "env.obs_clip", "env.vel_obs_scale", "env.force_obs_scale")  # fmt: skip
+RESUME_MUST_MATCH = ("task", "obs", "preset", "env.localgeo_mode", "env.localgeo_encoder", "localgeo_encoder_sha256",
+                     "env.scene.hand", "env.obs_clip", "env.vel_obs_scale", "env.force_obs_scale")  # fmt: skip
+
+
+def localgeo_digest(env_cfg) -> str | None:
+    """The digest of the Local-Geo weights the env's observations use (None when they use none)."""
+    from dexrep_warp import localgeo as lg
+    from dexrep_warp.tasks.reorient import OBS_PRESETS
+
+    if "localgeo" not in OBS_PRESETS.get(env_cfg.obs, ()):
+        return None
+    return lg.encoder_digest(env_cfg.localgeo_encoder or lg.SHIPPED_ENCODER)
 
 
 class _TimeBudgetReached(Exception):
@@ -117,7 +127,7 @@ def main(argv=None):
     train_cfg["seed"] = args.seed
     log_dir = Path(args.log_dir or REPO / "logs" / args.task / f"{args.obs}_seed{args.seed}")
     run_config = {"task": args.task, "obs": args.obs, "preset": args.preset, "env": dataclasses.asdict(env_cfg),
-                  "train": train_cfg}  # fmt: skip
+                  "localgeo_encoder_sha256": localgeo_digest(env_cfg), "train": train_cfg}  # fmt: skip
     if args.resume:
         check_resume(args.resume, run_config)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -163,6 +173,8 @@ def check_resume(path: str, run_config: dict) -> None:
         was, now = get(old, key), get(run_config, key)
         if was != now:
             flag = f"--{key}" if "." not in key else f"--set {key.removeprefix('env.')}=..."
+            if key == "localgeo_encoder_sha256":  # same path, other contents
+                flag = "--set localgeo_encoder=<the weights it was trained with>"
             raise SystemExit(f"--resume {path}: the checkpoint was trained with {key}={was!r}, this run has "
                              f"{key}={now!r}; pass {flag} to match or start a new run")  # fmt: skip
 
