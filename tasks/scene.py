@@ -180,6 +180,7 @@ class HandObjectScene:
         self.control = self.model.control()
         kinds = SolverMuJoCo.ObservableKind
         self.observables = self.solver.observables({kinds.QFRC_ACTUATOR, kinds.BODY_PARENT_F, kinds.OVERFLOW})
+        self._overflow_only = self.solver.observables({kinds.OVERFLOW})  # for the substeps before the last
         # overflowing worlds are reset and counted (see SolverCfg.max_overflow_fraction); MuJoCo Warp's in-kernel
         # printf per overflowing world would flood the log of an 8192-env run
         self.solver.mjw_model.opt.warn_overflow = 0
@@ -266,10 +267,17 @@ class HandObjectScene:
 
     def _simulate(self) -> None:
         self._overflow_bits.zero_()
-        for _ in range(self.cfg.substeps):
-            self.solver.step(self.state, self.state, self.control, None, self.sim_dt, observables=self.observables)
+        opt = self.solver.mjw_model.opt
+        for k in range(self.cfg.substeps):
+            # The force observations (body_parent_f, qfrc_actuator) are read after the control step only, so
+            # MuJoCo's post-constraint RNE that body_parent_f needs (cacc, cfrc_int: outputs, nothing feeds back)
+            # runs on the last substep alone. A host-side option, so the CUDA graph holds it once per step.
+            last = k == self.cfg.substeps - 1
+            observables = self.observables if last else self._overflow_only
+            opt.run_rne_postconstraint = last
+            self.solver.step(self.state, self.state, self.control, None, self.sim_dt, observables=observables)
             self.state.clear_forces()
-            wp.launch(accumulate_overflow, dim=self.num_envs, inputs=[self.observables.overflow],
+            wp.launch(accumulate_overflow, dim=self.num_envs, inputs=[observables.overflow],
                       outputs=[self._overflow_bits], device=self.model.device)  # fmt: skip
 
     def simulate(self) -> None:

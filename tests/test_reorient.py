@@ -259,6 +259,30 @@ def test_redrawn_objects_simulate_like_worlds_built_with_them(encoder_path):
     torch.testing.assert_close(pose[1], pose[2], atol=1e-5, rtol=0)
 
 
+def test_force_observations_need_the_rne_on_the_last_substep_only(encoder_path, rng):
+    """MuJoCo's post-constraint RNE (for the fingertip forces of the observation) runs on a control step's last
+    substep alone: states, forces and observations are bitwise those of the RNE on every substep."""
+    a, b = make_env(encoder_path, seed=5), make_env(encoder_path, seed=5)
+    sb = b.scene
+
+    def rne_on_every_substep():
+        sb._overflow_bits.zero_()
+        for _ in range(sb.cfg.substeps):
+            sb.solver.mjw_model.opt.run_rne_postconstraint = True
+            sb.solver.step(sb.state, sb.state, sb.control, None, sb.sim_dt, observables=sb.observables)
+            sb.state.clear_forces()
+
+    sb._simulate = rne_on_every_substep
+    for _ in range(6):
+        actions = random_actions(rng)
+        obs_a, _, _, _ = a.step(actions)
+        obs_b, _, _, _ = b.step(actions)
+        for name in ("joint_q", "joint_qd", "body_q", "body_parent_f", "qfrc_actuator"):
+            torch.testing.assert_close(getattr(a.scene, name), getattr(sb, name), atol=0, rtol=0, msg=name)
+        torch.testing.assert_close(obs_a["prop"], obs_b["prop"], atol=0, rtol=0)
+    assert sb.body_parent_f[:, a._fingertips].abs().sum() > 0  # the fingertip forces are not all zero
+
+
 def test_per_step_local_geo_mode_feeds_the_observation(env, rng):
     """The authors' per-step encoder (world-frame clouds) through the same gather: finite, and different
     from the cached rows unless the object happens to be unrotated."""

@@ -3,14 +3,16 @@
     python train/bench_env.py --num_envs 1024,4096,8192 --out $OUT
 
 Per env count, in one process on one card (CUDA events, median of --reps control steps after warm-up):
-  mjwarp     raw mujoco_warp.step on the scene's own Model/Data, `substeps` per control step (the floor)
+  mjwarp     raw mujoco_warp.step on the scene's own Model/Data, `substeps` per control step, the post-constraint
+             RNE (fingertip forces) on the last one as in the env (the floor); mjwarp[no rne] without it
   physics    Newton SolverMuJoCo, the env's CUDA graph (targets -> substeps)
   env        the full env step: physics + rewards + resets (objects re-drawn) + DexRep (cached Local-Geo) + obs
   env[objects fixed]  the same with each env's object kept for the run (no re-draw at reset)
   env+policy the env step plus DexRep actor inference on its observations
   redraw_objects[row copy]  the reset's object re-draw alone; notify_model_changed[set_const] what it replaced
   env[per_step bf16]  the full env step with the authors' per-step Local-Geo encoder (bf16 autocast)
-and the peak GPU memory. Writes bench_env.json (records: name, card, commit, envs, value, unit) and .md.
+the per-part breakdown of the env step (breakdown_env_step) and the peak GPU memory. Writes bench_env.json
+(records: name, card, commit, envs, value, unit) and .md.
 """
 
 from __future__ import annotations
@@ -200,8 +202,10 @@ def main(argv=None):
         # raw mujoco_warp on the same Model/Data, captured like the env's physics
         m, d = sc.solver.mjw_model, sc.solver.mjw_data
 
-        def raw():
-            for _ in range(substeps):
+        def raw(rne_on_last: bool):
+            # the env's MuJoCo work: the post-constraint RNE (fingertip forces) on the last substep, or none
+            for k in range(substeps):
+                m.opt.run_rne_postconstraint = rne_on_last and k == substeps - 1
                 mjw.step(m, d)
 
         results = {}
@@ -224,19 +228,20 @@ def main(argv=None):
             record(f"env_steps_per_s[{name}]", E, rate, "env-steps/s")
             (out / "bench_env.json").write_text(json.dumps(records, indent=1))
 
-        raw_graph = []  # captured on the first (warm-up) call, inside the timed stage's error handling
+        raw_graphs = {}  # captured on the first (warm-up) call, inside the timed stage's error handling
 
-        def raw_captured():
+        def raw_captured(rne_on_last: bool):
             if not ON_GPU:
-                return raw()
-            if not raw_graph:
-                raw()
+                return raw(rne_on_last)
+            if rne_on_last not in raw_graphs:
+                raw(rne_on_last)
                 with wp.ScopedCapture() as cap:
-                    raw()
-                raw_graph.append(cap.graph)
-            wp.capture_launch(raw_graph[0])
+                    raw(rne_on_last)
+                raw_graphs[rne_on_last] = cap.graph
+            wp.capture_launch(raw_graphs[rne_on_last])
 
-        stage("mjwarp", raw_captured)
+        stage("mjwarp", lambda: raw_captured(True))
+        stage("mjwarp[no rne]", lambda: raw_captured(False))
 
         def physics():
             random_actions()
