@@ -47,6 +47,8 @@ export WARP_CACHE_PATH=/tmp/warp_cache
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 # the unfiltered output (with Warp's per-module load lines: compiled here, or loaded from the cache) is kept aside
 quiet() { tee -a "$res/unfiltered.log" | grep --line-buffered -v '^Module \|^Warp [0-9]\|^   CUDA\|^   Devices:\|^     "\|^   Kernel cache:\|^     /\|Warning\|warn(\|add_geoms\|_convert_to_mjc'; }
+# rsl-rl's 40-line block per iteration stays in unfiltered.log; JOB.log keeps run.py's one progress line
+rsl_block() { grep --line-buffered -v -E '^ *$|^#+$|^-+$|Learning iteration|^ +(Total steps|Steps per second|Collection time|Learning time|Mean |Learning rate|Iteration time|Time elapsed|ETA|reward/)'; }
 # split: a returned file may not exceed 16 MiB (a PPO checkpoint is ~21 MB); here: cat JOB.tgz.* | tar -xz -C DIR
 pack() { echo "warp modules: $(grep -c "(compiled)" "$res/unfiltered.log") compiled on this machine," \
   "$(grep -c "(cached)" "$res/unfiltered.log") loaded from the cache"; tar -C /tmp/res -czf - --exclude=checkpoint.pt --exclude=exported "$job" | split -b 15m -d -a 1 - "$out/$job.tgz."; ls -la "$out"; }
@@ -78,7 +80,7 @@ train)
   fi
   [ -n "$last" ] && resume=(--resume "$last")
   python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --minutes "${4:-8}" --log_dir "$res" \
-    "${resume[@]}" 2>&1 | quiet
+    "${resume[@]}" 2>&1 | quiet | rsl_block
   # keep the newest checkpoint only (what returns is at most 64 MiB)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;
