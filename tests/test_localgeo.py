@@ -164,6 +164,32 @@ def test_pretraining_script_resumes_and_writes_weights(tmp_path):
     assert enc.point_features(torch.randn(1, 32, 3)).shape == (1, 32, lg.FEATURE_DIM)
 
 
+def test_point_bank_draws_rotated_unit_clouds_without_repeats():
+    """Pre-training batches: num_points distinct bank points per cloud, centred, unit radius, a fresh random
+    rotation per draw; the same seed gives the same batches."""
+    import importlib.util
+    from pathlib import Path
+
+    import trimesh
+
+    path = Path(__file__).resolve().parents[1] / "train" / "pretrain_localgeo.py"
+    spec = importlib.util.spec_from_file_location("pretrain_localgeo", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    shapes = [trimesh.creation.box(extents=(0.1, 0.2, 0.4)), np.random.default_rng(0).normal(size=(500, 3))]
+    bank = script.PointBank(shapes, 256, seed=0, device="cpu")
+    clouds = bank.batch([0, 1, 0], 64)
+    assert clouds.shape == (3, 64, 3)
+    torch.testing.assert_close(clouds.mean(dim=1), torch.zeros(3, 3), atol=1e-6, rtol=0)
+    torch.testing.assert_close(clouds.norm(dim=-1).amax(dim=1), torch.ones(3))
+    for cloud in clouds:
+        assert len(torch.unique(cloud, dim=0)) == 64  # no bank point drawn twice
+    # the box's long axis (largest-variance direction) points elsewhere in the two draws of shape 0
+    axes = [torch.linalg.eigh(c.T @ c).eigenvectors[:, -1] for c in (clouds[0], clouds[2])]
+    assert abs(float(axes[0] @ axes[1])) < 0.99
+    torch.testing.assert_close(script.PointBank(shapes, 256, seed=0, device="cpu").batch([0, 1, 0], 64), clouds)
+
+
 def test_cached_and_per_step_modes_feed_the_gather(encoder, rng):
     """Identity rotations: per-step features equal the cached ones (centring removes translation)."""
     import warp as wp

@@ -6,8 +6,10 @@
 ShapeNet is not obtainable here, so the shapes are (REFERENCE.md section 1): procedural families made with
 trimesh (the classes), pybullet's random shapes when pybullet is installed, and the *train* splits of the
 shipped object sets; no test-split object is ever used. Clouds are randomly rotated, because the encoder
-sees world-frame clouds at run time. Writes ``checkpoint.pt`` (resume), ``encoder.pt`` (the weights, with
-what they were trained on) and ``log.jsonl``; reports reconstruction Chamfer on held-out shapes.
+sees world-frame clouds at run time; each shape's surface is sampled once (a bank of --bank_points points)
+and every batch subsamples and rotates it on the device. Writes ``checkpoint.pt`` (resume), ``encoder.pt``
+(the weights, with what they were trained on) and ``log.jsonl``; reports reconstruction Chamfer on held-out
+shapes.
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 import trimesh
-from scipy.spatial.transform import Rotation
 
 from dexrep_warp import localgeo as lg
+from dexrep_warp import quat
 from dexrep_warp.clouds import sample_surface
 
 FAMILIES = (
@@ -101,12 +103,34 @@ def shape_pool(rng, per_family: int, assets_dir: Path | None) -> tuple[list, lis
     return meshes, labels, used
 
 
-def sample_cloud(shape, num_points: int, rng) -> np.ndarray:
-    if isinstance(shape, np.ndarray):  # a stored cloud: subsample it
-        pts = shape[rng.choice(len(shape), size=num_points, replace=len(shape) < num_points)]
-    else:
-        pts, _ = sample_surface(shape, num_points, seed=int(rng.integers(1 << 30)))
-    return Rotation.random(random_state=int(rng.integers(1 << 30))).apply(pts)
+def surface_points(shape, num_points: int, rng) -> np.ndarray:
+    """num_points surface points of a mesh, or of a stored cloud (subsampled)."""
+    if isinstance(shape, np.ndarray):
+        return shape[rng.choice(len(shape), size=num_points, replace=len(shape) < num_points)]
+    return sample_surface(shape, num_points, seed=int(rng.integers(1 << 30)))[0]
+
+
+class PointBank:
+    """Every shape's surface sampled once (trimesh, on the CPU: the slow part); each batch then draws
+    num_points of a shape's bank points without replacement and rotates the cloud at random, on the device,
+    so that an optimisation step does not wait for the CPU."""
+
+    def __init__(self, shapes, bank_points: int, seed: int, device):
+        rng = np.random.default_rng(seed)
+        self.points = torch.tensor(np.stack([surface_points(s, bank_points, rng) for s in shapes]),
+                                   dtype=torch.float32, device=device)  # fmt: skip
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.device = device
+
+    def batch(self, indices, num_points: int) -> torch.Tensor:
+        """Unit-radius, randomly rotated (len(indices), num_points, 3) clouds."""
+        idx = torch.as_tensor(np.asarray(indices), device=self.device)
+        bank_points = self.points.shape[1]
+        noise = torch.rand((len(idx), bank_points), generator=self.generator, device=self.device)
+        pick = noise.argsort(dim=1)[:, :num_points]
+        pts = self.points[idx[:, None], pick]
+        q = quat.random_quat(len(idx), self.generator, self.device)
+        return lg.normalize_cloud(quat.quat_rotate(q[:, None, :].expand(-1, num_points, -1), pts))
 
 
 def main(argv=None):
@@ -115,6 +139,7 @@ def main(argv=None):
     ap.add_argument("--minutes", type=float, default=9.0, help="stop (and checkpoint) after this long")
     ap.add_argument("--steps", type=int, default=100000, help="total optimisation steps")
     ap.add_argument("--num_points", type=int, default=512)
+    ap.add_argument("--bank_points", type=int, default=2048, help="surface points sampled once per shape")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--per_family", type=int, default=200, help="procedural shapes per family")
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -122,6 +147,8 @@ def main(argv=None):
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.num_points > args.bank_points:
+        raise SystemExit(f"--num_points {args.num_points} exceeds --bank_points {args.bank_points}")
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -130,6 +157,10 @@ def main(argv=None):
     order = rng.permutation(len(meshes))
     held = set(order[: max(1, len(order) // 10)].tolist())  # held-out shapes for the Chamfer report
     train_idx = [i for i in range(len(meshes)) if i not in held]
+    t_bank = time.time()
+    bank = PointBank(meshes, args.bank_points, args.seed, args.device)
+    labels_t = torch.tensor(labels, device=args.device)
+    print(f"{len(meshes)} shapes, {args.bank_points} bank points each, sampled in {time.time() - t_bank:.1f} s")
     torch.manual_seed(args.seed)
     model = lg.PointNetAutoencoder(args.num_points, len(FAMILIES)).to(args.device)
     opt = torch.optim.Adam(model.parameters(), lr=args.lr)
@@ -139,13 +170,13 @@ def main(argv=None):
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         step, rng = state["step"], state["rng"]
+        if "bank_generator" in state:  # a generator's state is a CPU byte tensor (map_location moved it)
+            bank.generator.set_state(state["bank_generator"].cpu())
         print(f"resumed at step {step}")
     t0, log = time.time(), open(out / "log.jsonl", "a")
 
     def batch(indices):
-        pts = np.stack([sample_cloud(meshes[i], args.num_points, rng) for i in indices])
-        pts = lg.normalize_cloud(torch.tensor(pts, dtype=torch.float32, device=args.device))
-        return pts, torch.tensor([labels[i] for i in indices], device=args.device)
+        return bank.batch(indices, args.num_points), labels_t[torch.as_tensor(np.asarray(indices), device=args.device)]
 
     while step < args.steps and time.time() - t0 < 60 * args.minutes:
         model.train()
@@ -165,9 +196,10 @@ def main(argv=None):
         pts, _ = batch(sorted(held))
         recon, _, _ = model(pts)
         chamfer = lg.chamfer_distance(recon, pts).mean().item()
-    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "rng": rng}, ckpt)
-    meta = {"step": step, "num_points": args.num_points, "families": list(FAMILIES), "used": used,
-            "heldout_chamfer": chamfer, "loss": "2 CE + 0.1 Chamfer + 100 EMD (Sinkhorn)"}  # fmt: skip
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "rng": rng,
+                "bank_generator": bank.generator.get_state()}, ckpt)  # fmt: skip
+    meta = {"step": step, "num_points": args.num_points, "bank_points": args.bank_points, "families": list(FAMILIES),
+            "used": used, "heldout_chamfer": chamfer, "loss": "2 CE + 0.1 Chamfer + 100 EMD (Sinkhorn)"}  # fmt: skip
     lg.save_encoder(out / "encoder.pt", model.encoder, meta)
     log.write(json.dumps({"step": step, "heldout_chamfer": chamfer}) + "\n")
     print(f"step {step}: held-out Chamfer {chamfer:.4f} (unit-radius clouds); wrote {out / 'encoder.pt'}")
