@@ -211,9 +211,13 @@ def export_and_check(runner, env, log_dir: Path) -> None:
     obs = env.get_observations()
     groups = runner.cfg["obs_groups"]["actor"]
     x = torch.cat([obs[g] for g in groups], dim=-1)
-    with torch.no_grad():
-        live = policy(obs).cpu()
-        jit = torch.jit.load(str(out / "policy.pt"))(x.cpu())
+    tf32, torch.backends.cuda.matmul.allow_tf32 = torch.backends.cuda.matmul.allow_tf32, False  # full fp32 here
+    try:
+        with torch.no_grad():
+            live = policy(obs).cpu()
+            jit = torch.jit.load(str(out / "policy.pt"))(x.cpu())
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = tf32
     err = float((live - jit).abs().max())
     if err > 1e-4:
         raise RuntimeError(f"exported TorchScript policy differs from the live one by {err:.2e}")
