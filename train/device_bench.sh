@@ -68,7 +68,8 @@ env)
   pack ;;
 pretrain)
   # its checkpoint (75 MB with the optimizer state) is more than a call carries or returns: it stays on the machine
-  python3 train/pretrain_localgeo.py --out "$res" --minutes "${3:-8}" --num_points 512 --batch 32 2>&1 | quiet
+  # batch 128: batches come from the point bank on the device, and the card has room for more than the CPU's 16
+  python3 train/pretrain_localgeo.py --out "$res" --minutes "${3:-8}" --num_points 512 --batch 128 2>&1 | quiet
   pack ;;
 train)
   obs=${3:-dexrep}
