@@ -9,7 +9,8 @@ Conventions shared by every kernel:
   objects a cloud is one object type in its own frame (built once); for per-step clouds it is one env's
   cloud in the world frame (rebuilt every step). ``env_slot[e]`` says which cloud env ``e`` looks at and
   ``cloud_to_world[e]`` where that cloud is (the object pose, or identity for world-frame clouds).
-* Queries are moved into the cloud's frame, so a rigid cloud's grid never changes.
+* Queries are moved into the cloud's frame, so a rigid cloud's grid never changes. The scan search and both
+  occupancy scatters read only the flat buffer (``slot_start``/``slot_count``), no grid.
 * Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
 """
 
