@@ -323,16 +323,6 @@ def main(argv=None):
             env.step(a)
 
         stage("env+policy", env_policy)
-        if ON_GPU:  # what one CUDA graph per env step would give (an experiment; see whole_step_graph)
-            whole = []
-
-            def env_one_graph():
-                if not whole:
-                    whole.append(whole_step_graph(env, actions))
-                random_actions()
-                whole[0]()
-
-            stage("env[one CUDA graph]", env_one_graph)
         try:
             for part, ms in breakdown_env_step(env, env_step, out / f"profile_env_{E}.txt").items():
                 record(f"env_step_part_ms[{part}]", E, ms, "ms")
@@ -344,6 +334,16 @@ def main(argv=None):
         cached, env.localgeo = env.localgeo, per_step
         stage("env[per_step bf16]", env_step, max(10, args.reps // 5))
         env.localgeo = cached
+        if ON_GPU:  # what one CUDA graph per env step would give (an experiment, last: see whole_step_graph)
+            whole = []
+
+            def env_one_graph():
+                if not whole:
+                    whole.append(whole_step_graph(env, actions))
+                random_actions()
+                whole[0]()
+
+            stage("env[one CUDA graph]", env_one_graph)
         peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
         if "physics" in results and "env" in results:
