@@ -134,10 +134,12 @@ def main(argv=None):
     (log_dir / "run_config.json").write_text(json.dumps(run_config, indent=1, default=str))
 
     torch.manual_seed(args.seed)
-    if args.device.startswith("cuda"):  # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script
+    env = task.env(env_cfg)
+    # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script; only after the env is built, so
+    # that its cached Local-Geo table is the full-fp32 one eval.py builds
+    if args.device.startswith("cuda"):
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
-    env = task.env(env_cfg)
     from rsl_rl.runners import OnPolicyRunner
 
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device=args.device)
