@@ -196,16 +196,13 @@ class DexRepExtractor:
             )  # fmt: skip
         # both occupancy definitions scatter the cloud's points into the voxels (O(points) per env)
         self.occupancy.zero_()
-        if cfg.occupancy_mode == "any_point":
-            occupancy_kernel, voxel_arg = K.occupancy_any_point_kernel, 1.0 / cfg.voxel_size
-        else:
-            occupancy_kernel, voxel_arg = K.occupancy_near_center_kernel, cfg.voxel_size
         wp.launch(
-            occupancy_kernel,
+            K.occupancy_kernel,
             dim=(E, c.max_count),
             inputs=[
-                c.points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q,
-                self.anchor_body, self.anchor_offset, voxel_arg, cfg.resolution,
+                c.points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q, self.anchor_body,
+                self.anchor_offset, cfg.voxel_size, 1.0 / cfg.voxel_size, cfg.resolution,
+                int(cfg.occupancy_mode == "near_center"),
             ],
             outputs=[self.occupancy],
             device=self.device,

@@ -262,34 +262,13 @@ def surface_kernel(
                   normals_first, surface, nearest_local)  # fmt: skip
 
 
-@wp.kernel
-def occupancy_any_point_kernel(
-    cloud_points: wp.array(dtype=wp.vec3),
-    slot_start: wp.array(dtype=wp.int32),
-    slot_count: wp.array(dtype=wp.int32),
-    env_slot: wp.array(dtype=wp.int32),
-    cloud_to_world: wp.array(dtype=wp.transform),
-    body_q: wp.array2d(dtype=wp.transform),
-    anchor_body: int,
-    anchor_offset: wp.transform,
-    inv_voxel_size: float,
-    resolution: int,
-    occupancy: wp.array2d(dtype=wp.float32),
+@wp.func
+def mark_containing_voxel(
+    occupancy: wp.array2d(dtype=wp.float32), e: int, p: wp.vec3, inv_voxel_size: float, resolution: int
 ):
-    """One thread per (env, cloud point): mark the voxel the point falls in (the paper's definition).
-
-    Scattering points costs O(points) per env, where asking every voxel for a neighbour would cost
-    O(voxels x candidates); ``occupancy`` must be zeroed first. Voxels are half-open, [lo, hi) on each
-    axis, so a point exactly on a face between two voxels belongs to the upper one, and a point on the
-    grid's upper outer face is outside.
-    """
-    e, i = wp.tid()
-    s = env_slot[e]
-    if i >= slot_count[s]:
-        return
-    anchor = body_q[e, anchor_body] * anchor_offset
-    cloud_to_anchor = wp.transform_inverse(anchor) * cloud_to_world[e]
-    p = wp.transform_point(cloud_to_anchor, cloud_points[slot_start[s] + i])
+    """The paper's definition: the voxel that point p (anchor frame) falls in. Voxels are half-open, [lo, hi)
+    on each axis, so a point exactly on a face between two voxels belongs to the upper one, and a point on the
+    grid's upper outer face is outside."""
     g = p * inv_voxel_size + wp.vec3(0.5 * float(resolution))
     res = float(resolution)
     # NaN fails every comparison, so non-finite poses mark nothing
@@ -301,35 +280,12 @@ def occupancy_any_point_kernel(
         occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0
 
 
-@wp.kernel
-def occupancy_near_center_kernel(
-    cloud_points: wp.array(dtype=wp.vec3),
-    slot_start: wp.array(dtype=wp.int32),
-    slot_count: wp.array(dtype=wp.int32),
-    env_slot: wp.array(dtype=wp.int32),
-    cloud_to_world: wp.array(dtype=wp.transform),
-    body_q: wp.array2d(dtype=wp.transform),
-    anchor_body: int,
-    anchor_offset: wp.transform,
-    voxel_size: float,
-    resolution: int,
-    occupancy: wp.array2d(dtype=wp.float32),
-):
-    """One thread per (env, cloud point): mark every voxel whose centre lies within voxel_size / 2 of it.
-
-    This is the authors' code's definition (a ball around each centre; points in voxel corners are
-    missed), scattered like the paper's: the ball is inscribed in its voxel, so a point can only be near
-    the centre of its own voxel, or of a neighbour when it lies on their shared face -- per axis the
-    voxels floor(g) - 1 and floor(g), g being the point in voxel units. ``occupancy`` must be zeroed
-    first. Flattened x-major: voxel (i, j, k) is column (i * R + j) * R + k.
-    """
-    e, i = wp.tid()
-    s = env_slot[e]
-    if i >= slot_count[s]:
-        return
-    anchor = body_q[e, anchor_body] * anchor_offset
-    cloud_to_anchor = wp.transform_inverse(anchor) * cloud_to_world[e]
-    p = wp.transform_point(cloud_to_anchor, cloud_points[slot_start[s] + i])
+@wp.func
+def mark_near_centers(occupancy: wp.array2d(dtype=wp.float32), e: int, p: wp.vec3, voxel_size: float, resolution: int):
+    """The authors' code's definition: every voxel whose centre lies within voxel_size / 2 of p (a ball around
+    each centre; points in voxel corners are missed). The ball is inscribed in its voxel, so a point can only
+    be near the centre of its own voxel, or of a neighbour when it lies on their shared face -- per axis the
+    voxels floor(g) - 1 and floor(g), g being the point in voxel units."""
     half = 0.5 * float(resolution)
     g = p / voxel_size + wp.vec3(half)
     res = float(resolution)
@@ -353,8 +309,43 @@ def occupancy_near_center_kernel(
                         (float(iz) + 0.5 - half) * voxel_size,
                     )
                     if wp.length_sq(p - c) <= reach_sq:
-                        # every writer stores the same value, so the race is benign
-                        occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0
+                        occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0  # benign race, as above
+
+
+@wp.kernel
+def occupancy_kernel(
+    cloud_points: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    slot_count: wp.array(dtype=wp.int32),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    anchor_body: int,
+    anchor_offset: wp.transform,
+    voxel_size: float,
+    inv_voxel_size: float,
+    resolution: int,
+    near_center: int,
+    occupancy: wp.array2d(dtype=wp.float32),
+):
+    """One thread per (env, cloud point): scatter the point into the voxels of the anchor frame, by the paper's
+    definition (``near_center == 0``, :func:`mark_containing_voxel`) or the authors' (:func:`mark_near_centers`).
+
+    Scattering points costs O(points) per env, where asking every voxel for a neighbour would cost
+    O(voxels x candidates); ``occupancy`` must be zeroed first. Flattened x-major: voxel (i, j, k) is column
+    (i * R + j) * R + k.
+    """
+    e, i = wp.tid()
+    s = env_slot[e]
+    if i >= slot_count[s]:
+        return
+    anchor = body_q[e, anchor_body] * anchor_offset
+    cloud_to_anchor = wp.transform_inverse(anchor) * cloud_to_world[e]
+    p = wp.transform_point(cloud_to_anchor, cloud_points[slot_start[s] + i])
+    if near_center == 0:
+        mark_containing_voxel(occupancy, e, p, inv_voxel_size, resolution)
+    else:
+        mark_near_centers(occupancy, e, p, voxel_size, resolution)
 
 
 @wp.kernel
