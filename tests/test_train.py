@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from dexrep_warp import localgeo as lg
+from dexrep_warp.assets import manifest as mf
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 sys.path.insert(0, str(TRAIN))
@@ -28,8 +29,9 @@ def trained(tmp_path_factory):
     encoder = root / "encoder.pt"
     lg.save_encoder(encoder, lg.PointNetEncoder())
     log_dir = root / "run"
+    # the issue's CPU smoke command: fewer envs than train objects, so the first four objects
     run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2", "--log_dir",
-              str(log_dir), "--set", OBJECTS, f"localgeo_encoder='{encoder}'"])  # fmt: skip
+              str(log_dir), "--set", f"localgeo_encoder='{encoder}'"])  # fmt: skip
     return log_dir, encoder
 
 
@@ -40,6 +42,7 @@ def test_run_writes_checkpoints_logs_and_checked_exports(trained):
     assert (log_dir / "exported" / "policy.pt").is_file()
     cfg = json.loads((log_dir / "run_config.json").read_text())
     assert cfg["obs"] == "dexrep" and cfg["env"]["num_envs"] == 4
+    assert cfg["env"]["objects"] == mf.split_objects("reorient", "train")[:4]
 
 
 def test_resume_continues_and_refuses_another_configuration(trained):
@@ -52,6 +55,25 @@ def test_resume_continues_and_refuses_another_configuration(trained):
         run.main([*common, "--localgeo_mode", "per_step", "--resume", str(log_dir / "model_1.pt")])
     run.main([*common, "--max_iterations", "3", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
     assert (log_dir / "model_2.pt").is_file()  # iteration 2 follows the resumed iteration 1
+
+
+def test_resume_from_a_slim_copy(trained, tmp_path, capsys):
+    """A copy without the optimizer state (the form runs are kept in the repo) resumes with the same weights."""
+    import slim_checkpoint
+
+    log_dir, encoder = trained
+    slim_checkpoint.main([str(log_dir / "model_1.pt"), str(tmp_path / "slim")])
+    full = torch.load(log_dir / "model_1.pt", weights_only=False)
+    slim = torch.load(tmp_path / "slim" / "model_1.pt", weights_only=False)
+    assert "optimizer_state_dict" in full and "optimizer_state_dict" not in slim
+    for key in ("actor_state_dict", "critic_state_dict"):
+        assert all(torch.equal(full[key][k], slim[key][k]) for k in full[key])
+    assert (tmp_path / "slim" / "run_config.json").is_file() and list((tmp_path / "slim").glob("events.out.*"))
+    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
+              f"localgeo_encoder='{encoder}'", "--max_iterations", "3", "--resume", str(tmp_path / "slim" / "model_1.pt"),
+              "--log_dir", str(tmp_path / "slim")])  # fmt: skip
+    assert "Adam starts afresh" in capsys.readouterr().out
+    assert (tmp_path / "slim" / "model_2.pt").is_file()
 
 
 def test_other_localgeo_weights_are_refused(trained, tmp_path):

@@ -104,25 +104,28 @@ def main(argv=None):
     from dexrep_warp.tasks import get_task
 
     task = get_task(args.task)
-    cpu_fallback = False
     if args.device is None:
         args.device = "cuda:0" if torch.cuda.is_available() else "cpu"
         if args.device == "cpu":
             print("run.py: no GPU found -- running a small CPU configuration (4 envs, 4 objects, 2 iterations) "
                   "instead; pass --device cpu --num_envs N to choose yourself")  # fmt: skip
-            args.num_envs, cpu_fallback = 4, True
+            args.num_envs = 4
             args.max_iterations = min(args.max_iterations, 2)
     env_cfg = task.env_cfg()
-    if cpu_fallback and getattr(env_cfg, "objects", "") is None:  # as many objects of the split as envs
-        from dexrep_warp.assets import manifest as mf
-
-        env_cfg.objects = tuple(mf.split_objects(args.task, env_cfg.split)[: args.num_envs])
     env_cfg.device, env_cfg.seed, env_cfg.obs = args.device, args.seed, args.obs
     if args.num_envs:
         env_cfg.num_envs = args.num_envs
     if args.localgeo_mode:
         env_cfg.localgeo_mode = args.localgeo_mode
     apply_overrides(env_cfg, args.set)
+    if getattr(env_cfg, "objects", "") is None:  # every env count runs: fewer envs than objects take the first ones
+        from dexrep_warp.assets import manifest as mf
+
+        split = mf.split_objects(args.task, env_cfg.split)
+        if env_cfg.num_envs < len(split):
+            env_cfg.objects = tuple(split[: env_cfg.num_envs])
+            print(f"run.py: {env_cfg.num_envs} envs hold {env_cfg.num_envs} of the {len(split)} {env_cfg.split}-split "
+                  f"objects ({', '.join(env_cfg.objects)}); pass --set objects=(...) to choose")  # fmt: skip
     train_cfg = task.agent(args.preset, args.obs)
     train_cfg["seed"] = args.seed
     log_dir = Path(args.log_dir or REPO / "logs" / args.task / f"{args.obs}_seed{args.seed}")
@@ -144,8 +147,12 @@ def main(argv=None):
 
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device=args.device)
     if args.resume:
-        runner.load(args.resume, map_location=args.device)
-        print(f"resumed from {args.resume} (iteration {runner.current_learning_iteration})")
+        saved = torch.load(args.resume, map_location="cpu", weights_only=False)
+        with_optimizer = "optimizer_state_dict" in saved  # train/slim_checkpoint.py copies leave it out
+        load_cfg = {"actor": True, "critic": True, "optimizer": with_optimizer, "iteration": True}
+        runner.load(args.resume, load_cfg=load_cfg, map_location=args.device)
+        note = "" if with_optimizer else "; no optimizer state in it: Adam starts afresh"
+        print(f"resumed from {args.resume} (iteration {runner.current_learning_iteration}){note}")
     progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes)
     runner.iteration_callbacks.append(progress)
     remaining = args.max_iterations
