@@ -69,8 +69,9 @@ def test_resume_from_a_slim_copy(trained, tmp_path, capsys):
     for key in ("actor_state_dict", "critic_state_dict"):
         assert all(torch.equal(full[key][k], slim[key][k]) for k in full[key])
     assert (tmp_path / "slim" / "run_config.json").is_file() and list((tmp_path / "slim").glob("events.out.*"))
+    resume = str(tmp_path / "slim" / "model_1.pt")
     run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
-              f"localgeo_encoder='{encoder}'", "--max_iterations", "3", "--resume", str(tmp_path / "slim" / "model_1.pt"),
+              f"localgeo_encoder='{encoder}'", "--max_iterations", "3", "--resume", resume,
               "--log_dir", str(tmp_path / "slim")])  # fmt: skip
     assert "Adam starts afresh" in capsys.readouterr().out
     assert (tmp_path / "slim" / "model_2.pt").is_file()
