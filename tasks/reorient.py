@@ -64,6 +64,9 @@ class ReorientEnvCfg:
     localgeo_mode: str = "cached"  # cached (per object, rotation-invariant) | per_step (the authors' rotated clouds)
     localgeo_encoder: str | None = None  # weights; default: the shipped encoder
     capacity_check_interval: int = 60  # steps between host reads of the solver's overflow flags
+    # GPU: the whole control step (physics, reward, resets, DexRep, observations) replayed as one CUDA graph,
+    # captured at the second step; the config is read at capture (see ReorientEnv._graphed_step)
+    step_graph: bool = False
     reward: RewardCfg = dataclasses.field(default_factory=RewardCfg)
     scene: SceneCfg = dataclasses.field(default_factory=SceneCfg)
 
@@ -119,6 +122,7 @@ class ReorientEnv:
         self._episode_stats = {k: torch.zeros((), device=dev) for k in ("success_rate", "successes_per_episode",
                                                                        "fall_rate")}  # fmt: skip
         self._step_count = 0
+        self._step_graph, self._graph_warm, self._capturing = None, False, False  # cfg.step_graph
         self.last_log: dict[str, torch.Tensor] = {}
         self.last_reward_mean = torch.zeros((), device=dev)
         self._stream = None
@@ -178,27 +182,56 @@ class ReorientEnv:
     def step(self, actions: torch.Tensor):
         """One control step. On the GPU the torch work runs on Warp's stream (the one the physics graph and
         the DexRep kernels use), ordered after the caller's stream and before its next use of the results."""
-        if self._stream is None:
-            return self._step(actions)
-        caller = torch.cuda.current_stream(self.device)
-        self._stream.wait_stream(caller)
-        with torch.cuda.stream(self._stream):
-            out = self._step(actions)
-        caller.wait_stream(self._stream)
-        return out
-
-    def _step(self, actions: torch.Tensor):
-        sc, cfg = self.scene, self.cfg
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"ReorientEnv.step: actions must be ({self.num_envs}, {self.num_actions}), got "
                              f"{tuple(actions.shape)}")  # fmt: skip
+        if self._stream is None:
+            out = self._step(actions)
+        else:
+            caller = torch.cuda.current_stream(self.device)
+            self._stream.wait_stream(caller)
+            with torch.cuda.stream(self._stream):
+                out = self._graphed_step(actions) if self.cfg.step_graph else self._step(actions)
+            caller.wait_stream(self._stream)
+        self._step_count += 1
+        if self._step_count % self.cfg.capacity_check_interval == 0:
+            self.scene.check_capacity()
+        return out
+
+    def _graphed_step(self, actions: torch.Tensor):
+        """_step replayed as one CUDA graph: one launch instead of several hundred (torch's and Warp's work are
+        captured together: torch.cuda.graph, Warp's launches joining it as an external capture). The first call
+        runs eagerly (kernels load, lazy buffers allocate), the second captures. The graph's outputs are
+        overwritten by the next replay, and rsl-rl keeps an observation and the logs across steps: it gets copies."""
+        if self._step_graph is None:
+            if not self._graph_warm:
+                self._graph_warm = True
+                return self._step(actions)
+            self._graph_actions = actions.clone()
+            graph = torch.cuda.CUDAGraph()
+            graph.register_generator_state(self._gen)
+            self._capturing = True
+            try:
+                with torch.cuda.graph(graph, stream=self._stream, capture_error_mode="thread_local"):
+                    with wp.ScopedCapture(device=self.cfg.device, stream=wp.get_stream(self.cfg.device), external=True):
+                        self._graph_out = self._step(self._graph_actions)
+            finally:
+                self._capturing = False
+            self._step_graph = graph
+        self._graph_actions.copy_(actions)
+        self._step_graph.replay()
+        obs, reward, done, extras = self._graph_out
+        self._obs = obs.clone()
+        self.last_log = {k: v.clone() for k, v in extras["log"].items()}
+        extras = {"time_outs": extras["time_outs"].clone(), "log": self.last_log}
+        return self._obs, reward.clone(), done.clone(), extras
+
+    def _step(self, actions: torch.Tensor):
+        sc, cfg = self.scene, self.cfg
         self.actions.copy_(torch.clamp(actions, -1.0, 1.0))
         targets = sc.actuator_lower + 0.5 * (self.actions + 1.0) * (sc.actuator_upper - sc.actuator_lower)
         sc.set_targets(targets)
-        sc.simulate()
-        self._step_count += 1
-        if self._step_count % cfg.capacity_check_interval == 0:
-            sc.check_capacity()
+        sc.simulate(in_capture=self._capturing)
         self.episode_length_buf += 1
 
         unstable = self._unstable()

@@ -214,7 +214,7 @@ class HandObjectScene:
         self._overflow_world_steps = torch.zeros((), dtype=torch.long, device=self.torch_device)
         self.overflowed = torch.zeros(num_envs, dtype=torch.bool, device=self.torch_device)  # set by simulate()
         self.overflowed_count = torch.zeros((), dtype=torch.long, device=self.torch_device)
-        self._steps_since_check = 0
+        self._world_steps = torch.zeros((), dtype=torch.long, device=self.torch_device)  # since the last check
         self.default_joint_q = self.joint_q[0].clone()
 
         # ---- masked resets: solver.reset wants (worlds + 1,) bools, eval_fk a per-articulation mask
@@ -280,9 +280,10 @@ class HandObjectScene:
             wp.launch(accumulate_overflow, dim=self.num_envs, inputs=[observables.overflow],
                       outputs=[self._overflow_bits], device=self.model.device)  # fmt: skip
 
-    def simulate(self) -> None:
-        """One control step of physics; on the GPU a CUDA graph after the first (eager) call."""
-        if not self.model.device.is_cuda:
+    def simulate(self, in_capture: bool = False) -> None:
+        """One control step of physics; on the GPU a CUDA graph after the first (eager) call. ``in_capture``: the
+        caller is capturing a CUDA graph of its own (ReorientEnvCfg.step_graph), so the launches go into it."""
+        if in_capture or not self.model.device.is_cuda:
             self._simulate()
         elif self._graph is None:
             self._simulate()  # warm-up: compiles and loads every kernel outside the capture
@@ -294,7 +295,7 @@ class HandObjectScene:
         self.overflowed = self.overflow_bits != 0  # (E,) bool: worlds whose physics dropped constraints
         self.overflowed_count = self.overflowed.sum()
         self._overflow_world_steps += self.overflowed_count
-        self._steps_since_check += 1
+        self._world_steps += self.num_envs  # on the device, so that a captured step counts at every replay
 
     def reset_worlds(self, mask: torch.Tensor) -> None:
         """After writing joint_q / joint_qd / targets of the masked worlds: clear MuJoCo's per-world solver
@@ -372,9 +373,9 @@ class HandObjectScene:
         """Raise if more than ``max_overflow_fraction`` of the world-steps since the last check overflowed a
         contact or constraint buffer (one host read)."""
         s = self.cfg.solver
-        overflowed, world_steps = int(self._overflow_world_steps), self._steps_since_check * self.num_envs
+        overflowed, world_steps = torch.stack([self._overflow_world_steps, self._world_steps]).tolist()
         self._overflow_world_steps.zero_()
-        self._steps_since_check = 0
+        self._world_steps.zero_()
         if overflowed > s.max_overflow_fraction * world_steps:
             raise RuntimeError(
                 f"HandObjectScene: contact/constraint capacity exceeded in {overflowed} of {world_steps} world-steps "

@@ -181,6 +181,34 @@ def test_same_seed_same_observations(encoder_path, rng):
         torch.testing.assert_close(runs[0][k], runs[1][k], rtol=0, atol=0)
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (train/device_bench.sh env runs it)")
+def test_step_graph_replays_the_eager_step(encoder_path, rng):
+    """ReorientEnvCfg.step_graph: the captured control step (resets and object re-draws included: 3-step
+    episodes) gives the eager step's observations, rewards and dones, and a returned observation is a copy that
+    the next replay does not overwrite."""
+    actions = [random_actions(rng).cuda() for _ in range(8)]
+    runs = []
+    for graph in (False, True):
+        cfg = ReorientEnvCfg(num_envs=E, device="cuda:0", seed=7, objects=OBJECTS, localgeo_encoder=encoder_path,
+                             episode_length=3, step_graph=graph)  # fmt: skip
+        env = ReorientEnv(cfg, verbose=False)
+        returned, copies = [], []
+        for a in actions:
+            obs, reward, done, _ = env.step(a)
+            returned.append(obs)
+            copies.append((obs.clone(), reward.clone(), done.clone()))
+        assert (env._step_graph is not None) == graph
+        for obs, (kept, _, _) in zip(returned, copies):
+            for k in kept.keys():
+                torch.testing.assert_close(obs[k], kept[k], rtol=0, atol=0)
+        runs.append(copies)
+    for (obs0, rew0, done0), (obs1, rew1, done1) in zip(*runs):
+        assert torch.equal(done0, done1)
+        torch.testing.assert_close(rew1, rew0, rtol=1e-4, atol=1e-4)
+        for k in obs0.keys():
+            torch.testing.assert_close(obs1[k], obs0[k], rtol=1e-4, atol=1e-4)
+
+
 def test_bad_configuration_is_a_clear_error(encoder_path):
     with pytest.raises(ValueError, match="unknown obs preset 'pixels'"):
         make_env(encoder_path, obs="pixels")

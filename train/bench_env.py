@@ -11,7 +11,8 @@ Per env count, in one process on one card (CUDA events, median of --reps control
   env+policy the env step plus DexRep actor inference on its observations
   redraw_objects[row copy]  the reset's object re-draw alone; notify_model_changed[set_const] what it replaced
   env[per_step bf16]  the full env step with the authors' per-step Local-Geo encoder (bf16 autocast)
-  env[one CUDA graph] (GPU) an experiment: the whole env step as one CUDA graph (whole_step_graph)
+  env[step graph], env+policy[step graph] (GPU) the same with the whole control step as one CUDA graph
+             (ReorientEnvCfg.step_graph)
 the per-part breakdown of the env step (breakdown_env_step) and the peak GPU memory. Writes bench_env.json
 (records: name, card, commit, envs, value, unit) and .md.
 """
@@ -59,47 +60,6 @@ def _wrap_parts(env, wrap) -> list:
 def _unwrap_parts(owners) -> None:
     for owner, attr in owners:
         delattr(owner, attr)  # back to the class's method
-
-
-def whole_step_graph(env, actions: torch.Tensor):
-    """An experiment, not the env's code path: the whole env step captured as one CUDA graph, to measure what
-    removing its per-step launch overhead would give. torch's work is captured by torch.cuda.graph (its
-    temporaries in the graph's memory pool); Warp's launches join that capture (``external=True``). The
-    physics runs eagerly inside, since a Warp graph cannot be launched into a capturing stream. No host read
-    may happen inside, so the capacity check is off while capturing. Returns replay(): one env step with the
-    current ``actions``; its outputs are the graph's static tensors.
-    """
-    sc = env.scene
-    static_actions = actions.clone()
-    interval = env.cfg.capacity_check_interval
-
-    def eager_simulate():
-        sc._simulate()
-        sc.overflowed = sc.overflow_bits != 0
-        sc.overflowed_count = sc.overflowed.sum()
-        sc._overflow_world_steps += sc.overflowed_count
-
-    graph = torch.cuda.CUDAGraph()
-    sc.simulate = eager_simulate
-    env.cfg.capacity_check_interval = 1 << 62
-    try:
-        graph.register_generator_state(env._gen)
-        with torch.cuda.stream(env._stream):
-            for _ in range(3):  # warm-up outside the capture: lazy initialisation, allocator blocks
-                env._step(static_actions)
-        torch.cuda.synchronize()
-        with torch.cuda.graph(graph, stream=env._stream, capture_error_mode="thread_local"):
-            with wp.ScopedCapture(device=env.cfg.device, stream=wp.get_stream(env.cfg.device), external=True):
-                env._step(static_actions)
-    finally:
-        del sc.simulate  # back to the scene's own (graph-launching) simulate
-        env.cfg.capacity_check_interval = interval
-
-    def replay():
-        static_actions.copy_(actions)
-        graph.replay()
-
-    return replay
 
 
 def breakdown_env_step(env, env_step, path: Path, steps: int = 20) -> dict[str, float]:
@@ -334,16 +294,11 @@ def main(argv=None):
         cached, env.localgeo = env.localgeo, per_step
         stage("env[per_step bf16]", env_step, max(10, args.reps // 5))
         env.localgeo = cached
-        if ON_GPU:  # what one CUDA graph per env step would give (an experiment, last: see whole_step_graph)
-            whole = []
-
-            def env_one_graph():
-                if not whole:
-                    whole.append(whole_step_graph(env, actions))
-                random_actions()
-                whole[0]()
-
-            stage("env[one CUDA graph]", env_one_graph)
+        if ON_GPU:  # the whole control step as one CUDA graph (ReorientEnvCfg.step_graph); last: it is captured once
+            env.cfg.step_graph = True
+            stage("env[step graph]", env_step)
+            stage("env+policy[step graph]", env_policy)
+            env.cfg.step_graph = False
         peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
         if "physics" in results and "env" in results:

@@ -64,6 +64,9 @@ features)
   [ "${SKIP_LOCALGEO:-0}" = 1 ] || python3 train/bench_localgeo.py --commit "$commit" --out "$res/localgeo" 2>&1 | quiet
   pack ;;
 env)
+  # the CUDA-graph env step against the eager one (skipped on the CPU, so it runs here)
+  [ "${SKIP_TESTS:-0}" = 1 ] || python3 -P -m pytest -q -p no:cacheprovider tests/test_reorient.py -k step_graph 2>&1 \
+    | tail -5
   python3 train/bench_env.py --num_envs "${3:-1024,4096,8192}" --commit "$commit" --out "$res" 2>&1 | quiet
   pack ;;
 pretrain)
