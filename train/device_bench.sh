@@ -4,7 +4,8 @@
 #                                                               # (SKIP_TESTS=1, SKIP_LOCALGEO=1 leave those out)
 #   bash train/device_bench.sh COMMIT env ["1024,4096,8192"]   # bench_env
 #   bash train/device_bench.sh COMMIT pretrain [MINUTES]       # Local-Geo pre-training (resumes while machine is warm)
-#   bash train/device_bench.sh COMMIT train OBS[,OBS] [MINUTES] # run.py at 8192 envs, one process per OBS on the
+#   bash train/device_bench.sh COMMIT train OBS[,OBS] [MINUTES] # run.py at 8192 envs (RUN_ARGS: more run.py flags),
+#                                                               # one process per OBS on the
 #                                                               # card at once; resumes this machine's last run, else
 #                                                               # a carried .device_resume/train_OBS/
 #   bash train/device_bench.sh COMMIT eval OBS[,OBS] [EPISODES] # eval.py on this machine's last train_OBS checkpoint
@@ -84,7 +85,7 @@ train)
   fi
   [ -n "$last" ] && resume=(--resume "$last")
   python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --minutes "${4:-8}" --log_dir "$res" \
-    "${resume[@]}" 2>&1 | quiet | rsl_block
+    "${resume[@]}" ${RUN_ARGS:-} 2>&1 | quiet | rsl_block
   # keep the newest checkpoint only (what returns is at most 64 MiB)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;
