@@ -40,6 +40,7 @@ def test_run_writes_checkpoints_logs_and_checked_exports(trained):
     assert (log_dir / "model_1.pt").is_file()
     assert list(log_dir.glob("events.out.tfevents.*"))
     assert (log_dir / "exported" / "policy.pt").is_file()
+    assert (log_dir / "exported" / "policy.onnx").is_file()  # and checked against the live policy (run.check_onnx)
     cfg = json.loads((log_dir / "run_config.json").read_text())
     assert cfg["obs"] == "dexrep" and cfg["env"]["num_envs"] == 4
     assert cfg["env"]["objects"] == mf.split_objects("reorient", "train")[:4]
@@ -91,6 +92,23 @@ def test_other_localgeo_weights_are_refused(trained, tmp_path):
                   f"localgeo_encoder='{encoder}'", "--resume", str(other / "model_1.pt")])  # fmt: skip
     with pytest.raises(SystemExit, match="trained with Local-Geo weights sha256 0000000000000000"):
         eval_script.main(["--checkpoint", str(other / "model_1.pt"), "--device", "cpu", "--splits", "test"])
+
+
+def test_onnx_check_catches_a_different_policy(trained):
+    log_dir, _ = trained
+    onnx = log_dir / "exported" / "policy.onnx"
+    x = torch.randn(3, 2571)
+    assert "max |onnx - live|" in run.check_onnx(onnx, x, torch.from_numpy(run_onnx(onnx, x)))
+    with pytest.raises(RuntimeError, match="exported ONNX policy differs"):
+        run.check_onnx(onnx, x, torch.from_numpy(run_onnx(onnx, x)) + 1e-3)
+
+
+def run_onnx(path, x):
+    import numpy as np
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path))
+    return np.concatenate([session.run(None, {"obs": x[i : i + 1].numpy()})[0] for i in range(len(x))])
 
 
 def test_unknown_task_and_override_are_clear_errors():

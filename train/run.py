@@ -7,8 +7,8 @@
 
 Without a GPU it falls back to a small CPU configuration (4 envs, 2 iterations) and says so. Logs go to
 --log_dir (TensorBoard curves, checkpoints every save_interval iterations, run_config.json); at the end
-the policy is exported to TorchScript and ONNX with its encoders, and the TorchScript export is checked
-against the live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
+the policy is exported to TorchScript and ONNX with its encoders, and both exports are checked against the
+live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
 """
 
 from __future__ import annotations
@@ -232,10 +232,26 @@ def export_and_check(runner, env, log_dir: Path) -> None:
         raise RuntimeError(f"exported TorchScript policy differs from the live one by {err:.2e}")
     try:
         runner.export_policy_to_onnx(str(out))
-        onnx_note = f"and {out / 'policy.onnx'}"
-    except Exception as e:  # the ONNX exporter needs onnx + onnxscript; TorchScript is the checked export
+    except Exception as e:  # the exporter needs onnx + onnxscript (pinned; the GPU bundle leaves them out)
         onnx_note = f"(ONNX export skipped: {type(e).__name__}: {str(e).splitlines()[0][:120]})"
+    else:
+        onnx_note = f"and {out / 'policy.onnx'}{check_onnx(out / 'policy.onnx', x.cpu(), live)}"
     print(f"exported {out / 'policy.pt'} (max |jit - live| = {err:.1e}) {onnx_note}")
+
+
+def check_onnx(path: Path, x: torch.Tensor, live: torch.Tensor, rows: int = 8) -> str:
+    """The ONNX policy (batch 1, as rsl-rl exports it) on the first rows must match the live policy."""
+    try:
+        import onnxruntime
+    except ImportError:
+        return " (not checked: onnxruntime is not installed)"
+    session = onnxruntime.InferenceSession(str(path))
+    name, rows = session.get_inputs()[0].name, min(rows, len(x))
+    out = torch.cat([torch.from_numpy(session.run(None, {name: x[i : i + 1].numpy()})[0]) for i in range(rows)])
+    err = float((out - live[:rows]).abs().max())
+    if err > 1e-4:
+        raise RuntimeError(f"exported ONNX policy differs from the live one by {err:.2e}")
+    return f" (max |onnx - live| = {err:.1e})"
 
 
 if __name__ == "__main__":
