@@ -7,10 +7,9 @@
 #   bash train/device_bench.sh COMMIT train OBS[,OBS] [MINUTES] # run.py at 8192 envs (RUN_ARGS: more run.py flags),
 #                                                               # one process per OBS on the
 #                                                               # card at once; resumes this machine's last run, else
-#                                                               # a carried .device_resume/train_OBS/
+#                                                               # the run kept in the repo, $RUNS/OBS_seed0/
 #   bash train/device_bench.sh COMMIT eval OBS[,OBS] [EPISODES] # eval.py on this machine's last train_OBS checkpoint
-#                                                               # (else a carried $CKPT_DIR/train_OBS/, default
-#                                                               # .device_resume)
+#                                                               # (else the one kept in $RUNS/OBS_seed0/)
 # Installs this checkout beside the bundle first. The machine returns at most 8 files from $OUT, so each job
 # writes $OUT/JOB.log (everything printed: survives a time-out) and, at the end, $OUT/JOB.tgz.0, .1, ... (JSON,
 # md, the last PPO checkpoint, TensorBoard events; not the policy exports) holding the folder JOB/ (JOB: features,
@@ -27,6 +26,7 @@ if [ "$what" = train ] || [ "$what" = eval ]; then
 fi
 job=$what; [ "$what" = train ] || [ "$what" = eval ] && job=${what}_${3:-dexrep}  # this job's log, archive, folder
 out=${OUT:-/tmp/out}
+runs=${RUNS:-train/runs/reorient}  # runs kept in the repo (they travel with the working tree)
 res=/tmp/res/$job
 # pre-training and training resume from their own checkpoints while the machine is warm
 [ "$what" = pretrain ] || [ "$what" = train ] || rm -rf "$res"
@@ -79,9 +79,10 @@ train)
   obs=${3:-dexrep}
   resume=()
   last=$(ls -v "$res"/model_*.pt 2>/dev/null | tail -1)  # this machine's last call
-  if [ -z "$last" ]; then  # else a carried earlier call's archive
-    last=$(ls -v .device_resume/"$job"/model_*.pt 2>/dev/null | tail -1)
-    [ -n "$last" ] && cp -r .device_resume/"$job"/. "$res/" && last=$res/$(basename "$last")
+  if [ -z "$last" ]; then  # else the run kept in the repo (train/slim_checkpoint.py copies)
+    kept=$runs/${obs}_seed0
+    last=$(ls -v "$kept"/model_*.pt 2>/dev/null | tail -1)
+    [ -n "$last" ] && cp -r "$kept"/. "$res/" && last=$res/$(basename "$last")
   fi
   [ -n "$last" ] && resume=(--resume "$last")
   python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --minutes "${4:-8}" --log_dir "$res" \
@@ -91,9 +92,9 @@ train)
   pack ;;
 eval)
   ckpt=$(ls -v /tmp/res/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)  # this machine's last run
-  carried=${CKPT_DIR:-.device_resume}  # e.g. .device_eval: actor-only copies, small enough to travel with the bundle
-  [ -n "$ckpt" ] || ckpt=$(ls -v "$carried"/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)
-  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine or in $carried/"; exit 5; }
+  kept=$runs/${3:-dexrep}_seed0
+  [ -n "$ckpt" ] || ckpt=$(ls -v "$kept"/model_*.pt 2>/dev/null | tail -1)
+  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine or in $kept/"; exit 5; }
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
 *)
