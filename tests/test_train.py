@@ -95,20 +95,15 @@ def test_other_localgeo_weights_are_refused(trained, tmp_path):
 
 
 def test_onnx_check_catches_a_different_policy(trained):
+    """run.check_onnx against the TorchScript export (an independent path to the same policy), then a perturbed one."""
     log_dir, _ = trained
-    onnx = log_dir / "exported" / "policy.onnx"
     x = torch.randn(3, 2571)
-    assert "max |onnx - live|" in run.check_onnx(onnx, x, torch.from_numpy(run_onnx(onnx, x)))
+    with torch.no_grad():
+        live = torch.jit.load(str(log_dir / "exported" / "policy.pt"))(x)
+    onnx = log_dir / "exported" / "policy.onnx"
+    assert "max |onnx - live|" in run.check_onnx(onnx, x, live)
     with pytest.raises(RuntimeError, match="exported ONNX policy differs"):
-        run.check_onnx(onnx, x, torch.from_numpy(run_onnx(onnx, x)) + 1e-3)
-
-
-def run_onnx(path, x):
-    import numpy as np
-    import onnxruntime
-
-    session = onnxruntime.InferenceSession(str(path))
-    return np.concatenate([session.run(None, {"obs": x[i : i + 1].numpy()})[0] for i in range(len(x))])
+        run.check_onnx(onnx, x, live + 1e-3)
 
 
 def test_unknown_task_and_override_are_clear_errors():

@@ -1,6 +1,6 @@
 """Copy a PPO checkpoint without its optimizer state: a third of the size, for keeping a run in the repo.
 
-    python train/slim_checkpoint.py logs/reorient/dexrep_seed0/model_721.pt runs/reorient/dexrep_seed0/
+    python train/slim_checkpoint.py logs/reorient/dexrep_seed0/model_721.pt train/runs/reorient/dexrep_seed0/
 
 Writes DST/model_N.pt (actor, critic, iteration, infos) and copies run_config.json and the TensorBoard event files
 beside it, so that ``run.py --resume DST/model_N.pt`` continues the run and its curve on a fresh checkout (Adam's
