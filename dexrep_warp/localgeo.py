@@ -169,14 +169,9 @@ def pretraining_loss(model: PointNetAutoencoder, points: torch.Tensor, labels: t
 WEIGHTS_FORMAT = 1
 
 
-def save_encoder(path, encoder: PointNetEncoder, meta: dict | None = None, half: bool = False) -> None:
-    """Write the encoder's weights with a format version and what it was trained on (``meta``).
-
-    ``half=True`` stores floating-point tensors as float16 (half the size, for the shipped file); loading
-    casts them back to the model's float32.
-    """
-    state = {k: v.half() if half and v.is_floating_point() else v for k, v in encoder.state_dict().items()}
-    torch.save({"format": WEIGHTS_FORMAT, "state_dict": state, "meta": dict(meta or {})}, path)
+def save_encoder(path, encoder: PointNetEncoder, meta: dict | None = None) -> None:
+    """Write the encoder's weights with a format version and what it was trained on (``meta``)."""
+    torch.save({"format": WEIGHTS_FORMAT, "state_dict": encoder.state_dict(), "meta": dict(meta or {})}, path)
 
 
 # the pre-trained encoder shipped with the package (train/pretrain_localgeo.py; see docs/benchmarks.md)
