@@ -14,6 +14,29 @@ import warp as wp
 from dexrep_warp.arrays import as_warp
 from dexrep_warp.kernels import dexrep as K
 
+# Points per chunk of the "chunks" search; a warp's width, so that a thread scans one chunk per pass.
+CHUNK_POINTS = 32
+
+
+def spatial_chunks(points: np.ndarray, chunk_points: int = CHUNK_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Order the points so that consecutive runs of ``chunk_points`` are spatially compact: halve the set
+    along its widest axis (at a multiple of chunk_points, so every chunk but the last of a branch is full)
+    until a piece fits in one chunk. Returns the new order (indices into ``points``) and each chunk's size."""
+    order, sizes = [], []
+    stack = [np.arange(len(points))]
+    while stack:  # depth first, left before right: neighbouring chunks lie near each other
+        idx = stack.pop()
+        if len(idx) <= chunk_points:
+            order.append(idx)
+            sizes.append(len(idx))
+            continue
+        p = points[idx]
+        axis = int(np.argmax(p.max(0) - p.min(0)))
+        idx = idx[np.argsort(p[:, axis], kind="stable")]
+        half = chunk_points * -(-len(idx) // (2 * chunk_points))  # ceil(chunks / 2) full chunks go left
+        stack += [idx[half:], idx[:half]]
+    return np.concatenate(order), np.array(sizes, dtype=np.int32)
+
 
 def _grid_dims(num_points: int) -> int:
     # About one bucket per point, at most 128^3: enough that distinct cells rarely share a bucket.
@@ -28,7 +51,7 @@ class ObjectClouds:
 
     points, normals: one (P_k, 3) array per object type (P_k >= 1 may differ between types). Normals are
     normalised here; a zero normal is rejected.
-    cell_size: hash-grid cell width, or None for no hash grids (enough for ``nearest_search="scan"``).
+    cell_size: hash-grid cell width, or None for no hash grids (enough for the "scan" and "chunks" searches).
     grids: "per_object" (a hash grid per object type) or "grouped" (one grid, a group per type; each
         query then binary-searches its group inside every cell it visits).
     """
@@ -88,6 +111,7 @@ class ObjectClouds:
         bounds = [(flat32[s : s + c].min(0), flat32[s : s + c].max(0)) for s, c in zip(starts, counts)]
         self.slot_lower = wp.array(np.stack([b[0] for b in bounds]), dtype=wp.vec3, device=self.device)
         self.slot_upper = wp.array(np.stack([b[1] for b in bounds]), dtype=wp.vec3, device=self.device)
+        self._build_chunks(flat32, starts, counts)
         if grids not in ("per_object", "grouped"):
             raise ValueError(f"ObjectClouds: grids={grids!r}; use 'per_object' or 'grouped'")
         self.grids = []
@@ -108,6 +132,36 @@ class ObjectClouds:
         # The kernels treat a single grid as shared and grouped; for one object type its own grid reads the
         # same way (no groups were built, so the group filter is a no-op and indices start at 0).
         self.grid_ids = wp.array([g.id for g in self.grids], dtype=wp.uint64, device=self.device)
+
+    def _build_chunks(self, flat32: np.ndarray, starts: np.ndarray, counts: np.ndarray) -> None:
+        """The clouds again, each reordered into spatially compact chunks (:func:`spatial_chunks`) with a
+        bounding box per chunk: the "chunks" search skips every chunk whose box is farther than the best point
+        found so far, and the occupancy scatter reads these points, so that a warp's stores hit few voxels."""
+        order, local, begin, lower, upper, chunk_start, chunk_count = [], [], [], [], [], [], []
+        first = 0
+        for s, c in zip(starts, counts):
+            perm, sizes = spatial_chunks(flat32[s : s + c])
+            order.append(s + perm)
+            local.append(perm)
+            offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+            chunk_start.append(first)
+            chunk_count.append(len(sizes))
+            first += len(sizes)
+            for o, n in zip(offsets, sizes):
+                pts = flat32[s + perm[o : o + n]]
+                begin.append(s + o)
+                lower.append(pts.min(0))
+                upper.append(pts.max(0))
+        dev = self.device
+        self.chunk_points = wp.array(flat32[np.concatenate(order)], dtype=wp.vec3, device=dev)
+        self.chunk_point_local = wp.array(np.concatenate(local).astype(np.int32), dtype=wp.int32, device=dev)
+        end = np.append(np.array(begin[1:], dtype=np.int64), len(flat32))  # chunks tile the flat buffer in order
+        self.chunk_begin = wp.array(np.array(begin, dtype=np.int32), dtype=wp.int32, device=dev)
+        self.chunk_end = wp.array(end.astype(np.int32), dtype=wp.int32, device=dev)
+        self.chunk_lower = wp.array(np.stack(lower), dtype=wp.vec3, device=dev)
+        self.chunk_upper = wp.array(np.stack(upper), dtype=wp.vec3, device=dev)
+        self.slot_chunk_start = wp.array(np.array(chunk_start, dtype=np.int32), dtype=wp.int32, device=dev)
+        self.slot_chunk_count = wp.array(np.array(chunk_count, dtype=np.int32), dtype=wp.int32, device=dev)
 
     @property
     def num_points(self) -> int:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 SURFACE_LAYOUTS = ("normals_first", "interleaved")
 OCCUPANCY_MODES = ("any_point", "near_center")
-NEAREST_SEARCHES = ("scan", "hashgrid")
+NEAREST_SEARCHES = ("scan", "chunks", "hashgrid")
 
 
 @dataclass(frozen=True)
@@ -24,9 +24,11 @@ class DexRepConfig:
         (per keypoint [d, nx, ny, nz], the order of the paper's equation).
     occupancy_mode: "any_point" (paper: a voxel is 1 when any cloud point lies in it) or "near_center"
         (authors' code: 1 when a cloud point lies within voxel_size / 2 of the voxel centre).
-    nearest_search: How Surface finds each keypoint's nearest point, both exact: "scan" (every point of
-        the env's cloud, split over several threads per keypoint) or "hashgrid" (``wp.HashGrid`` queries with a
-        radius growing up to sigma_max). docs/benchmarks.md measures both (issue 2).
+    nearest_search: How Surface finds each keypoint's nearest point, all exact: "scan" (every point of
+        the env's cloud, split over several threads per keypoint), "chunks" (the cloud in spatially compact
+        chunks of 32 points; chunks whose bounding box is farther than the best point so far are skipped;
+        ObjectClouds only) or "hashgrid" (``wp.HashGrid`` queries with a radius growing up to sigma_max).
+        docs/benchmarks.md measures them (issue 2).
     cell_size: Hash-grid cell width for "hashgrid"; None picks voxel_size.
     first_search_radius: First radius of the hash-grid search (it doubles up to sigma_max); None picks
         the cell size.

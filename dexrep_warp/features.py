@@ -58,7 +58,8 @@ class DexRepExtractor:
 
     For handover, make one extractor per hand over the same clouds.
 
-    scan_splits: threads per keypoint of the "scan" search (each scans every scan_splits-th point).
+    scan_splits: threads per keypoint of the "scan" search (each scans every scan_splits-th point) and of the
+        "chunks" search (each takes every scan_splits-th chunk).
     """
 
     def __init__(
@@ -82,6 +83,11 @@ class DexRepExtractor:
         if hand.config.nearest_search == "hashgrid" and clouds.grid_ids is None:
             raise ValueError(
                 "DexRepExtractor: nearest_search='hashgrid' needs clouds built with a cell_size (got cell_size=None)"
+            )
+        if hand.config.nearest_search == "chunks" and not isinstance(clouds, ObjectClouds):
+            raise ValueError(
+                "DexRepExtractor: nearest_search='chunks' needs ObjectClouds (WorldClouds change every step and "
+                "have no chunks); use nearest_search='scan'"
             )
         if isinstance(clouds, WorldClouds) and clouds.num_clouds != num_envs:
             raise ValueError(f"DexRepExtractor: WorldClouds holds {clouds.num_clouds} envs, num_envs is {num_envs}")
@@ -107,7 +113,7 @@ class DexRepExtractor:
         self.occupancy = wp.zeros((num_envs, cfg.num_voxels), dtype=wp.float32, device=self.device)
         self.nearest_index = wp.full((num_envs, n), -1, dtype=wp.int32, device=self.device)
         self.keypoints = wp.zeros((num_envs, n), dtype=wp.vec3, device=self.device)
-        if cfg.nearest_search == "scan":  # per-split candidates of the scan, reduced by a second kernel
+        if cfg.nearest_search in ("scan", "chunks"):  # per-split candidates, reduced by a second kernel
             self._candidate_d2 = wp.zeros((num_envs, n, scan_splits), dtype=wp.float32, device=self.device)
             self._candidate_local = wp.zeros((num_envs, n, scan_splits), dtype=wp.int32, device=self.device)
         self.local_geo: wp.array | None = None
@@ -161,28 +167,7 @@ class DexRepExtractor:
         E, n = self.num_envs, self.num_keypoints
         distance_scale = 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0
         normals_first = int(cfg.surface_layout == "normals_first")
-        if cfg.nearest_search == "scan":
-            wp.launch(
-                K.nearest_scan_kernel,
-                dim=self._candidate_d2.shape,
-                inputs=[
-                    c.points, c.slot_start, c.slot_count, c.slot_lower, c.slot_upper, env_slot, cloud_to_world,
-                    body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max,
-                ],
-                outputs=[self._candidate_d2, self._candidate_local],
-                device=self.device,
-            )  # fmt: skip
-            wp.launch(
-                K.surface_from_candidates_kernel,
-                dim=(E, n),
-                inputs=[
-                    self._candidate_d2, self._candidate_local, c.normals, c.slot_start, env_slot, cloud_to_world,
-                    body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max, distance_scale, normals_first,
-                ],
-                outputs=[self.surface, self.nearest_index, self.keypoints],
-                device=self.device,
-            )  # fmt: skip
-        else:
+        if cfg.nearest_search == "hashgrid":
             wp.launch(
                 K.surface_kernel,
                 dim=(E, n),
@@ -194,13 +179,49 @@ class DexRepExtractor:
                 outputs=[self.surface, self.nearest_index, self.keypoints],
                 device=self.device,
             )  # fmt: skip
-        # both occupancy definitions scatter the cloud's points into the voxels (O(points) per env)
+        else:  # "scan" or "chunks": each split's best candidate, then the best of them
+            if cfg.nearest_search == "chunks":
+                kernel, cloud = K.nearest_chunks_kernel, [
+                    c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower, c.chunk_upper,
+                    c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper,
+                ]  # fmt: skip
+            else:
+                kernel, cloud = K.nearest_scan_kernel, [c.points, c.slot_start, c.slot_count, c.slot_lower,
+                                                        c.slot_upper]  # fmt: skip
+            wp.launch(
+                kernel,
+                dim=self._candidate_d2.shape,
+                inputs=[
+                    *cloud,
+                    env_slot,
+                    cloud_to_world,
+                    body_q,
+                    self.keypoint_body,
+                    self.keypoint_offset,
+                    cfg.sigma_max,
+                ],  # fmt: skip
+                outputs=[self._candidate_d2, self._candidate_local],
+                device=self.device,
+            )
+            wp.launch(
+                K.surface_from_candidates_kernel,
+                dim=(E, n),
+                inputs=[
+                    self._candidate_d2, self._candidate_local, c.normals, c.slot_start, env_slot, cloud_to_world,
+                    body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max, distance_scale, normals_first,
+                ],
+                outputs=[self.surface, self.nearest_index, self.keypoints],
+                device=self.device,
+            )  # fmt: skip
+        # both occupancy definitions scatter the cloud's points into the voxels (O(points) per env); rigid clouds
+        # in chunk order, so that neighbouring threads write the same few voxels
+        scatter_points = c.chunk_points if isinstance(c, ObjectClouds) else c.points
         self.occupancy.zero_()
         wp.launch(
             K.occupancy_kernel,
             dim=(E, c.max_count),
             inputs=[
-                c.points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q, self.anchor_body,
+                scatter_points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q, self.anchor_body,
                 self.anchor_offset, cfg.voxel_size, 1.0 / cfg.voxel_size, cfg.resolution,
                 int(cfg.occupancy_mode == "near_center"),
             ],

@@ -10,7 +10,9 @@ Conventions shared by every kernel:
   cloud in the world frame (rebuilt every step). ``env_slot[e]`` says which cloud env ``e`` looks at and
   ``cloud_to_world[e]`` where that cloud is (the object pose, or identity for world-frame clouds).
 * Queries are moved into the cloud's frame, so a rigid cloud's grid never changes. The scan search and both
-  occupancy scatters read only the flat buffer (``slot_start``/``slot_count``), no grid.
+  occupancy scatters read only the flat buffer (``slot_start``/``slot_count``), no grid. The chunked search reads
+  a reordered copy of the rigid clouds (``chunk_points``, with each point's index in its cloud in
+  ``chunk_point_local``) cut into spatially compact chunks with bounding boxes (``dexrep_warp.clouds``).
 * Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
 """
 
@@ -148,6 +150,99 @@ def nearest_scan_kernel(
                 best_d2 = d2
                 best = i
             i += splits
+    candidate_d2[e, j, k] = best_d2
+    candidate_local[e, j, k] = best
+
+
+@wp.func
+def scan_chunk(
+    points: wp.array(dtype=wp.vec3),
+    point_local: wp.array(dtype=wp.int32),
+    begin: int,
+    end: int,
+    q: wp.vec3,
+    best_in: int,
+    best_d2_in: float,
+):
+    """The nearest of points[begin:end] to q and best_in (smallest local index on ties)."""
+    best = best_in
+    best_d2 = best_d2_in
+    for i in range(begin, end):
+        d2 = wp.length_sq(points[i] - q)
+        if d2 <= best_d2:
+            local = point_local[i]
+            if d2 < best_d2 or local < best:
+                best_d2 = d2
+                best = local
+    return best, best_d2
+
+
+@wp.kernel
+def nearest_chunks_kernel(
+    chunk_points: wp.array(dtype=wp.vec3),
+    chunk_point_local: wp.array(dtype=wp.int32),
+    chunk_begin: wp.array(dtype=wp.int32),
+    chunk_end: wp.array(dtype=wp.int32),
+    chunk_lower: wp.array(dtype=wp.vec3),
+    chunk_upper: wp.array(dtype=wp.vec3),
+    slot_chunk_start: wp.array(dtype=wp.int32),
+    slot_chunk_count: wp.array(dtype=wp.int32),
+    slot_lower: wp.array(dtype=wp.vec3),
+    slot_upper: wp.array(dtype=wp.vec3),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    sigma_max: float,
+    # outputs
+    candidate_d2: wp.array3d(dtype=wp.float32),
+    candidate_local: wp.array3d(dtype=wp.int32),
+):
+    """One thread per (env, keypoint, split k): the nearest point within sigma_max among chunks k, k + S, ...
+    of the env's cloud (ObjectClouds' spatially compact chunks), exact.
+
+    The thread first scans its chunk whose bounding box is nearest, then every other chunk whose box lies
+    within the best distance so far (and within sigma_max): a point of a skipped chunk is at least as far as
+    its box, and float rounding keeps that order (the box and point distances are the same monotone
+    operations), so no nearer point, nor a tie with a smaller index, is skipped. Without a point within
+    sigma_max the thread reports none (-1), where the plain scan reports the nearest one beyond it; the
+    Surface entry is the same either way.
+    """
+    e, j, k = wp.tid()
+    splits = candidate_d2.shape[2]
+    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    s = env_slot[e]
+    q = wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+    best = int(-1)
+    best_d2 = FLOAT_MAX
+    bound = sigma_max * sigma_max
+    # NaN fails the test, so a non-finite pose finds nothing
+    if box_distance_sq(q, slot_lower[s], slot_upper[s]) <= bound:
+        first_chunk = slot_chunk_start[s]
+        num_chunks = slot_chunk_count[s]
+        nearest_box = int(-1)
+        nearest_box_d2 = FLOAT_MAX
+        c = k
+        while c < num_chunks:
+            d2 = box_distance_sq(q, chunk_lower[first_chunk + c], chunk_upper[first_chunk + c])
+            if d2 < nearest_box_d2:
+                nearest_box_d2 = d2
+                nearest_box = c
+            c += splits
+        if nearest_box >= 0 and nearest_box_d2 <= bound:
+            m = first_chunk + nearest_box
+            best, best_d2 = scan_chunk(chunk_points, chunk_point_local, chunk_begin[m], chunk_end[m], q, best, best_d2)
+            bound = wp.min(bound, best_d2)
+            c = k
+            while c < num_chunks:
+                m = first_chunk + c
+                if c != nearest_box and box_distance_sq(q, chunk_lower[m], chunk_upper[m]) <= bound:
+                    best, best_d2 = scan_chunk(
+                        chunk_points, chunk_point_local, chunk_begin[m], chunk_end[m], q, best, best_d2
+                    )
+                    bound = wp.min(bound, best_d2)
+                c += splits
     candidate_d2[e, j, k] = best_d2
     candidate_local[e, j, k] = best
 

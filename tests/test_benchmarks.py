@@ -29,22 +29,23 @@ def records(path: Path) -> dict[str, dict]:
 
 
 def test_bench_dexrep_checks_and_times_every_stage(tmp_path):
-    bench_dexrep.main(["--device", "cpu", "--cell_sizes", "0.01,0.02", "--scan_splits", "1,8", "--commit", "dry-run",
-                       "--out", str(tmp_path)])  # fmt: skip
+    bench_dexrep.main(["--device", "cpu", "--cell_sizes", "0.01,0.02", "--scan_splits", "1,8", "--chunk_splits", "1,2",
+                       "--commit", "dry-run", "--out", str(tmp_path)])  # fmt: skip
     r = records(tmp_path / "bench_dexrep.json")
     # Warp agrees with the torch reference on the same inputs (the benchmark's own check; torch.cdist's
     # matrix-product formula is good to ~1e-5 m in float32, so 1e-3 of sigma_max = 0.1 mm; the exact checks
     # against scipy's cKDTree are in test_features.py); main() itself exits non-zero when its checks fail
-    for mode in ("any_point", "near_center", "any_point_hashgrid"):
+    for mode in ("any_point", "near_center", "any_point_chunks", "any_point_hashgrid"):
         assert r[f"check_{mode}_max_distance_error"]["value"] < 1e-3
         assert r[f"check_{mode}_occupancy_voxels_differing"]["value"] == 0
         assert r[f"check_{mode}_same_nearest_index"]["value"] > 0.999
-    best = r["best_search"]["variant"]
-    for name in ("warp_all_features_scan_splits1", "warp_all_features_scan_splits8",
-                 "warp_all_features_hashgrid_per_object_cell0.01", "warp_all_features_hashgrid_grouped_cell0.02",
-                 f"warp_world_clouds_update+surface+occupancy[{best}]", "torch_reference[near_center]"):  # fmt: skip
+    assert r["best_search"]["variant"] in {n.removeprefix("warp_all_features_") for n in r}
+    for name in ("warp_all_features_scan_splits1", "warp_all_features_scan_splits8", "warp_all_features_chunks_splits1",
+                 "warp_all_features_chunks_splits2", "warp_all_features_hashgrid_per_object_cell0.01",
+                 "warp_all_features_hashgrid_grouped_cell0.02", "torch_reference[near_center]"):  # fmt: skip
         assert r[name]["value"] > 0 and r[name]["unit"] == "ms"
-    assert any(n.startswith("warp_world_clouds_update+surface+occupancy[hashgrid") for n in r)
+    for search in ("scan", "hashgrid"):  # the per-step world-frame path (no chunks there)
+        assert any(n.startswith(f"warp_world_clouds_update+surface+occupancy[{search}") for n in r)
     assert (tmp_path / "bench_dexrep.md").read_text().count("\n") > 8
 
 

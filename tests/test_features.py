@@ -9,6 +9,7 @@ import pytest
 import torch
 import warp as wp
 from conftest import BODY_NAMES, DEVICE, SEED, object_clouds, random_scene, to_wp
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import dexrep_warp as dw
@@ -18,7 +19,9 @@ NUM_ENVS = 64
 PAPER = dw.DexRepConfig.paper("reorient")
 AUTHORS = dw.DexRepConfig.authors(surface_layout="interleaved", normalize_distance=False)
 HASHGRID = dataclasses.replace(PAPER, nearest_search="hashgrid")
-SEARCHES = ("scan", "hashgrid")
+CHUNKS = dataclasses.replace(PAPER, nearest_search="chunks")
+SEARCHES = ("scan", "chunks", "hashgrid")
+WORLD_SEARCHES = ("scan", "hashgrid")  # "chunks" needs rigid clouds
 
 
 def poison(ex: dw.DexRepExtractor):
@@ -98,11 +101,12 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
     [
         (PAPER, "per_object"),
         (AUTHORS, "per_object"),
+        (CHUNKS, "per_object"),
         (HASHGRID, "per_object"),
         (HASHGRID, "grouped"),
         (dataclasses.replace(AUTHORS, nearest_search="hashgrid"), "grouped"),
     ],
-    ids=["paper", "authors", "paper-hashgrid", "paper-hashgrid-grouped", "authors-hashgrid-grouped"],
+    ids=["paper", "authors", "paper-chunks", "paper-hashgrid", "paper-hashgrid-grouped", "authors-hashgrid-grouped"],
 )
 def test_random_scenes_match_reference(rng, cfg, grids):
     hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
@@ -135,7 +139,7 @@ def test_torch_inputs_and_per_env_features(rng):
     check_against_reference(ex, clouds, obj, ids, bodies, features)
 
 
-@pytest.mark.parametrize("search", SEARCHES)
+@pytest.mark.parametrize("search", WORLD_SEARCHES)
 def test_world_clouds_rebuilt_per_step(rng, search):
     """Per-env world-frame clouds with different valid counts give the reference's answer too (the scan
     needs no hash grid, so its clouds are built without one)."""
@@ -312,11 +316,13 @@ def test_repeatable(rng):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("search", ["scan", "chunks"])
 @pytest.mark.parametrize("splits", [1, 3, 64])
-def test_scan_splits_give_the_same_answer(rng, splits):
-    """The scan's result does not depend on how many threads share a keypoint (3 does not divide the
-    cloud sizes; 64 leaves some splits of the one-point cloud empty); exact ties between equidistant
-    points (a cloud with each point twice) resolve to the smallest index in every split layout."""
+def test_scan_splits_give_the_same_answer(rng, search, splits):
+    """The scan's and the chunked search's results do not depend on how many threads share a keypoint (3
+    divides neither the cloud sizes nor the chunk counts; 64 leaves some splits empty); exact ties between
+    equidistant points (a cloud with each point twice: the chunking may put the copies in different chunks)
+    resolve to the smallest index in every split layout, as the plain one-thread scan does."""
     clouds = object_clouds(rng, PAPER, num_points=256)
     slices = [slice(s, s + c) for s, c in zip(clouds.starts_host, clouds.counts_host)]
     pts, nrm = clouds.points.numpy(), clouds.normals.numpy()
@@ -324,8 +330,9 @@ def test_scan_splits_give_the_same_answer(rng, splits):
     doubled = dw.ObjectClouds(twice(pts), twice(nrm), None, device=DEVICE)
     obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
     args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
-    base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS)
-    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=splits)
+    base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=1)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search=search))
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS, scan_splits=splits)
     base.compute(*args)
     poison(ex)
     ex.compute(*args)
@@ -333,7 +340,52 @@ def test_scan_splits_give_the_same_answer(rng, splits):
     np.testing.assert_array_equal(near, base.nearest_index.numpy())
     np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
     assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
-    check_against_reference(ex, doubled, obj, ids, bodies, context=f"{splits} splits")
+    check_against_reference(ex, doubled, obj, ids, bodies, context=f"{search}, {splits} splits")
+
+
+@pytest.mark.parametrize("search, splits", [("scan", 1), ("scan", 3), ("chunks", 1), ("chunks", 3)])
+def test_ties_across_the_cloud_pick_the_smallest_index(rng, search, splits):
+    """Keypoints on the mirror plane of a mirror-symmetric cloud are exactly as far from a point as from its
+    mirror image. The images come second in the cloud but lie on the low-x side, which the chunked search
+    keeps in its first chunks and so may scan first: the smallest index must still win."""
+    half = np.column_stack([rng.uniform(0.01, 0.05, 128), rng.uniform(-0.02, 0.02, (128, 2))])
+    cloud = np.concatenate([half, half * [-1.0, 1.0, 1.0]])
+    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search=search)
+    clouds = dw.ObjectClouds([cloud], [np.tile([0.0, 0.0, 1.0], (256, 1))], None, device=DEVICE)
+    kps = np.column_stack([np.zeros(16), rng.uniform(-0.03, 0.03, (16, 2))])
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1, scan_splits=splits)
+    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    near = ex.nearest_index.numpy()[0]
+    f32 = lambda a: a.astype(np.float32).astype(np.float64)  # noqa: E731  (what the kernels see)
+    expect = cKDTree(f32(half)).query(f32(kps))[1]
+    assert (near < 128).all(), f"a tie picked the mirror image: {near}"
+    np.testing.assert_array_equal(near, expect)
+
+
+def test_chunks_tile_each_cloud_with_boxes_that_hold_them(rng):
+    """ObjectClouds' chunks: a permutation of each cloud, in runs of 32 points (all full but one), each inside
+    its bounding box; the boxes are compact (far smaller than the cloud)."""
+    clouds = object_clouds(rng, PAPER, num_points=700)
+    pts, local = clouds.chunk_points.numpy(), clouds.chunk_point_local.numpy()
+    begin, end = clouds.chunk_begin.numpy(), clouds.chunk_end.numpy()
+    lower, upper = clouds.chunk_lower.numpy(), clouds.chunk_upper.numpy()
+    first, count = clouds.slot_chunk_start.numpy(), clouds.slot_chunk_count.numpy()
+    original = clouds.points.numpy()
+    for k, (s, c) in enumerate(zip(clouds.starts_host, clouds.counts_host)):
+        np.testing.assert_array_equal(np.sort(local[s : s + c]), np.arange(c), err_msg=f"cloud {k}")
+        np.testing.assert_array_equal(pts[s : s + c], original[s + local[s : s + c]], err_msg=f"cloud {k}")
+        chunks = range(first[k], first[k] + count[k])
+        assert begin[first[k]] == s and end[first[k] + count[k] - 1] == s + c
+        sizes = np.array([end[m] - begin[m] for m in chunks])
+        assert count[k] == -(-c // 32) and sizes.max() <= 32 and (sizes < 32).sum() <= 1, (k, sizes)
+        for m in chunks:
+            inside = pts[begin[m] : end[m]]
+            assert (inside >= lower[m]).all() and (inside <= upper[m]).all(), f"cloud {k} chunk {m}"
+        if c >= 256:
+            extent = original[s : s + c].max(0) - original[s : s + c].min(0)
+            mean_box = np.mean([np.prod(upper[m] - lower[m]) for m in chunks])
+            assert mean_box < np.prod(extent) / 8, f"cloud {k}: chunk boxes are not compact"
 
 
 def test_sample_surface_points_lie_on_the_mesh():

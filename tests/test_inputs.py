@@ -61,6 +61,14 @@ def test_hashgrid_search_needs_clouds_with_a_grid():
         dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 2, scan_splits=0)
 
 
+def test_chunks_search_needs_rigid_clouds():
+    world = dw.WorldClouds(2, 16, None, device=DEVICE)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(CFG, nearest_search="chunks"))
+    with pytest.raises(ValueError, match="nearest_search='chunks' needs ObjectClouds.*use nearest_search='scan'") as e:
+        dw.DexRepExtractor(hand, BODY_NAMES, world, 2)
+    one_line(e)
+
+
 @pytest.mark.parametrize(
     "points, normals, match",
     [

@@ -196,6 +196,7 @@ def main(argv=None):
     ap.add_argument("--device", default=None, help="cuda:0 (default when available) or cpu")
     ap.add_argument("--cell_sizes", default="0.01,0.02,0.04,0.08", help="hash-grid cell widths to compare (m)")
     ap.add_argument("--scan_splits", default="1,4,8,16,32", help="threads per keypoint of the scan to compare")
+    ap.add_argument("--chunk_splits", default="1,2,4,8", help="threads per keypoint of the chunked search to compare")
     ap.add_argument("--out", default=os.environ.get("OUT", "."), help="folder for bench_dexrep.json/.md")
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     ap.add_argument("--seed", type=int, default=0)
@@ -246,7 +247,12 @@ def main(argv=None):
     # sigma_max); nearest indices may differ at ties and voxels at points on faces (float rounding).
     t_ref = None
     failures = []
-    for mode, search in (("any_point", "scan"), ("near_center", "scan"), ("any_point", "hashgrid")):
+    for mode, search in (
+        ("any_point", "scan"),
+        ("near_center", "scan"),
+        ("any_point", "chunks"),
+        ("any_point", "hashgrid"),
+    ):
         cfg = dataclasses.replace(hand.config, occupancy_mode=mode, nearest_search=search)
         h = dataclasses.replace(hand, config=cfg)
         clouds = dw.ObjectClouds(points, normals, cfg.hash_cell_size, device=dev)
@@ -285,8 +291,10 @@ def main(argv=None):
         print(f"{name:48s} median {med:9.4f} ms  min {min(ms_list):9.4f} ms  {note}")
         return med
 
-    # the nearest-point search variants: the scan with S threads per keypoint, hash grids of each cell width
+    # the nearest-point search variants: the scan and the chunked search with S threads per keypoint, hash grids
+    # of each cell width
     variants = {f"scan_splits{k}": ("scan", None, "per_object", int(k)) for k in args.scan_splits.split(",")}
+    variants |= {f"chunks_splits{k}": ("chunks", None, "per_object", int(k)) for k in args.chunk_splits.split(",")}
     for grids in ("per_object", "grouped"):
         for cell in [float(c) for c in args.cell_sizes.split(",")]:
             variants[f"hashgrid_{grids}_cell{cell}"] = ("hashgrid", cell, grids, 8)
@@ -317,8 +325,9 @@ def main(argv=None):
         else:
             results[variant] = add_row(name, timer(step, args.reps))
     best = min(results, key=results.get)
+    best_scan = min((v for v in results if v.startswith("scan")), key=results.get)
     best_hashgrid = min((v for v in results if v.startswith("hashgrid")), key=results.get)
-    print(f"fastest: {best}; fastest hash grid: {best_hashgrid}")
+    print(f"fastest: {best}; fastest scan: {best_scan}; fastest hash grid: {best_hashgrid}")
     record("best_search", results[best], "ms", variant=best)
 
     # per stage with the best variant (eager launches on torch's stream)
@@ -349,7 +358,7 @@ def main(argv=None):
     # per-step world-frame clouds (the camera-cloud path): copied in every step; the hash grid is rebuilt too
     cloud_w = (quat_rotate(obj[:, None, 3:], t_ref.cloud[ids]) + obj[:, None, :3]).contiguous()
     normal_w = quat_rotate(obj[:, None, 3:], t_ref.normals[ids]).contiguous()
-    for variant in (best, best_hashgrid):
+    for variant in (best_scan, best_hashgrid):  # world-frame clouds have no chunks
         search, cell, _, splits = variants[variant]
         world = dw.WorldClouds(E, P, cell, device=dev)
         cfg = dataclasses.replace(hand.config, nearest_search=search, cell_size=cell)
