@@ -106,6 +106,21 @@ def test_onnx_check_catches_a_different_policy(trained):
         run.check_onnx(onnx, x, live + 1e-3)
 
 
+def test_isaaclab_preset_trains_with_its_settings(tmp_path):
+    """The second PPO preset runs end to end: 16 steps per iteration, running observation normalisation fed by
+    the rollouts, a four-layer MLP; an unknown preset is a clear error."""
+    log_dir = tmp_path / "run"
+    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--obs", "base", "--preset", "isaaclab",
+              "--max_iterations", "1", "--log_dir", str(log_dir), "--set", OBJECTS])  # fmt: skip
+    cfg = json.loads((log_dir / "run_config.json").read_text())
+    assert cfg["preset"] == "isaaclab" and cfg["train"]["num_steps_per_env"] == 16
+    actor = torch.load(log_dir / "model_0.pt", weights_only=False)["actor_state_dict"]
+    assert actor["obs_normalizer.count"].item() == 16 * 4  # one iteration's rollout
+    assert actor["mlp.6.weight"].shape == (128, 256)  # [512, 512, 256, 128]
+    with pytest.raises(ValueError, match="unknown PPO preset 'fast'"):
+        run.main(["--task", "reorient", "--device", "cpu", "--preset", "fast"])
+
+
 def test_unknown_task_and_override_are_clear_errors():
     with pytest.raises(ValueError, match="unknown task 'juggle'"):
         run.main(["--task", "juggle", "--device", "cpu"])
