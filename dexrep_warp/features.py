@@ -181,28 +181,15 @@ class DexRepExtractor:
             )  # fmt: skip
         else:  # "scan" or "chunks": each split's best candidate, then the best of them
             if cfg.nearest_search == "chunks":
-                kernel, cloud = K.nearest_chunks_kernel, [
-                    c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower, c.chunk_upper,
-                    c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper,
-                ]  # fmt: skip
+                kernel = K.nearest_chunks_kernel
+                cloud = [c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower,
+                         c.chunk_upper, c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper]  # fmt: skip
             else:
-                kernel, cloud = K.nearest_scan_kernel, [c.points, c.slot_start, c.slot_count, c.slot_lower,
-                                                        c.slot_upper]  # fmt: skip
-            wp.launch(
-                kernel,
-                dim=self._candidate_d2.shape,
-                inputs=[
-                    *cloud,
-                    env_slot,
-                    cloud_to_world,
-                    body_q,
-                    self.keypoint_body,
-                    self.keypoint_offset,
-                    cfg.sigma_max,
-                ],  # fmt: skip
-                outputs=[self._candidate_d2, self._candidate_local],
-                device=self.device,
-            )
+                kernel = K.nearest_scan_kernel
+                cloud = [c.points, c.slot_start, c.slot_count, c.slot_lower, c.slot_upper]
+            keypoints = [env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max]
+            wp.launch(kernel, dim=self._candidate_d2.shape, inputs=cloud + keypoints,
+                      outputs=[self._candidate_d2, self._candidate_local], device=self.device)  # fmt: skip
             wp.launch(
                 K.surface_from_candidates_kernel,
                 dim=(E, n),

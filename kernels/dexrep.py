@@ -206,8 +206,8 @@ def nearest_chunks_kernel(
     within the best distance so far (and within sigma_max): a point of a skipped chunk is at least as far as
     its box, and float rounding keeps that order (the box and point distances are the same monotone
     operations), so no nearer point, nor a tie with a smaller index, is skipped. Without a point within
-    sigma_max the thread reports none (-1), where the plain scan reports the nearest one beyond it; the
-    Surface entry is the same either way.
+    sigma_max the thread reports none (-1) or a point beyond sigma_max, where the plain scan reports the
+    nearest one beyond it; the Surface entry is the same either way (nothing within sigma_max).
     """
     e, j, k = wp.tid()
     splits = candidate_d2.shape[2]
