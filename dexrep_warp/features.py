@@ -113,6 +113,7 @@ class DexRepExtractor:
         self.occupancy = wp.zeros((num_envs, cfg.num_voxels), dtype=wp.float32, device=self.device)
         self.nearest_index = wp.full((num_envs, n), -1, dtype=wp.int32, device=self.device)
         self.keypoints = wp.zeros((num_envs, n), dtype=wp.vec3, device=self.device)
+        self._cloud_to_anchor = wp.zeros(num_envs, dtype=wp.transform, device=self.device)
         if cfg.nearest_search in ("scan", "chunks"):  # per-split candidates, reduced by a second kernel
             self._candidate_d2 = wp.zeros((num_envs, n, scan_splits), dtype=wp.float32, device=self.device)
             self._candidate_local = wp.zeros((num_envs, n, scan_splits), dtype=wp.int32, device=self.device)
@@ -204,13 +205,15 @@ class DexRepExtractor:
         # in chunk order, so that neighbouring threads write the same few voxels
         scatter_points = c.chunk_points if isinstance(c, ObjectClouds) else c.points
         self.occupancy.zero_()
+        anchor = [body_q, self.anchor_body, self.anchor_offset]
+        wp.launch(K.cloud_to_anchor_kernel, dim=E, inputs=[cloud_to_world, *anchor], outputs=[self._cloud_to_anchor],
+                  device=self.device)  # fmt: skip
         wp.launch(
             K.occupancy_kernel,
             dim=(E, c.max_count),
             inputs=[
-                scatter_points, c.slot_start, c.slot_count, env_slot, cloud_to_world, body_q, self.anchor_body,
-                self.anchor_offset, cfg.voxel_size, 1.0 / cfg.voxel_size, cfg.resolution,
-                int(cfg.occupancy_mode == "near_center"),
+                scatter_points, c.slot_start, c.slot_count, env_slot, self._cloud_to_anchor, cfg.voxel_size,
+                1.0 / cfg.voxel_size, cfg.resolution, int(cfg.occupancy_mode == "near_center"),
             ],
             outputs=[self.occupancy],
             device=self.device,

@@ -408,15 +408,27 @@ def mark_near_centers(occupancy: wp.array2d(dtype=wp.float32), e: int, p: wp.vec
 
 
 @wp.kernel
+def cloud_to_anchor_kernel(
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    anchor_body: int,
+    anchor_offset: wp.transform,
+    cloud_to_anchor: wp.array(dtype=wp.transform),
+):
+    """One thread per env: the transform from the env's cloud frame to the occupancy grid's anchor frame (once
+    per env, not once per point in the scatter)."""
+    e = wp.tid()
+    anchor = body_q[e, anchor_body] * anchor_offset
+    cloud_to_anchor[e] = wp.transform_inverse(anchor) * cloud_to_world[e]
+
+
+@wp.kernel
 def occupancy_kernel(
     cloud_points: wp.array(dtype=wp.vec3),
     slot_start: wp.array(dtype=wp.int32),
     slot_count: wp.array(dtype=wp.int32),
     env_slot: wp.array(dtype=wp.int32),
-    cloud_to_world: wp.array(dtype=wp.transform),
-    body_q: wp.array2d(dtype=wp.transform),
-    anchor_body: int,
-    anchor_offset: wp.transform,
+    cloud_to_anchor: wp.array(dtype=wp.transform),
     voxel_size: float,
     inv_voxel_size: float,
     resolution: int,
@@ -434,9 +446,7 @@ def occupancy_kernel(
     s = env_slot[e]
     if i >= slot_count[s]:
         return
-    anchor = body_q[e, anchor_body] * anchor_offset
-    cloud_to_anchor = wp.transform_inverse(anchor) * cloud_to_world[e]
-    p = wp.transform_point(cloud_to_anchor, cloud_points[slot_start[s] + i])
+    p = wp.transform_point(cloud_to_anchor[e], cloud_points[slot_start[s] + i])
     if near_center == 0:
         mark_containing_voxel(occupancy, e, p, inv_voxel_size, resolution)
     else:
