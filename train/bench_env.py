@@ -20,6 +20,7 @@ the per-part breakdown of the env step (breakdown_env_step) and the peak GPU mem
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -158,6 +159,7 @@ def main(argv=None):
     import mujoco_warp as mjw
     import newton
 
+    import dexrep_warp as dw
     from dexrep_warp import localgeo as lg
     from dexrep_warp.assets import manifest as mf
     from dexrep_warp.policy import DexRepModel
@@ -258,6 +260,14 @@ def main(argv=None):
             env.step(actions)
 
         stage("env", env_step)
+        # the same step with the other exact nearest-point search of the rigid clouds (same features, other kernel)
+        default_dexrep = env.dexrep
+        hand = default_dexrep.hand
+        other = "chunks" if hand.config.nearest_search != "chunks" else "scan"
+        other_hand = dataclasses.replace(hand, config=dataclasses.replace(hand.config, nearest_search=other))
+        env.dexrep = dw.DexRepExtractor(other_hand, sc.hand_body_names + ["object"], env.clouds, E)
+        stage(f"env[{other} search]", env_step)
+        env.dexrep = default_dexrep
         redraw = env.cfg.scene.redraw_objects
         env.cfg.scene.redraw_objects = not redraw  # the other object assignment, same env
         stage("env[objects fixed]" if redraw else "env[objects re-drawn]", env_step)
