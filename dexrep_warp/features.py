@@ -252,11 +252,19 @@ class DexRepExtractor:
             self.local_geo = wp.zeros((self.num_envs, dim * self.num_keypoints), dtype=wp.float32, device=self.device)
         if self._env_slot is None:
             raise ValueError(f"{what}: call compute() first; the gather reuses its nearest-point indices")
+        src, dst = features, self.local_geo
+        if dim % 4 == 0 and features.is_contiguous and features.ptr % 16 == 0:  # four channels per thread
+            src, dst = _vec4_view(features), _vec4_view(self.local_geo)
         wp.launch(
             K.gather_local_geo_kernel,
-            dim=(self.num_envs, self.num_keypoints, dim),
-            inputs=[features, rows_per_env, self.clouds.slot_start, self._env_slot, self.nearest_index],
-            outputs=[self.local_geo],
+            dim=(self.num_envs, self.num_keypoints, src.shape[1]),
+            inputs=[src, rows_per_env, self.clouds.slot_start, self._env_slot, self.nearest_index],
+            outputs=[dst],
             device=self.device,
         )
         return self.local_geo
+
+
+def _vec4_view(a: wp.array) -> wp.array:
+    """A contiguous, 16-byte-aligned (rows, 4k) float32 array as (rows, k) vec4: the same memory (``a`` owns it)."""
+    return wp.array(ptr=a.ptr, dtype=wp.vec4, shape=(a.shape[0], a.shape[1] // 4), device=a.device)

@@ -16,6 +16,8 @@ Conventions shared by every kernel:
 * Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
 """
 
+from typing import Any
+
 import warp as wp
 
 # Widens every hash-grid query so that rounding in the query's cell range can never drop a point that
@@ -455,23 +457,24 @@ def occupancy_kernel(
 
 @wp.kernel
 def gather_local_geo_kernel(
-    point_features: wp.array2d(dtype=wp.float32),
+    point_features: wp.array2d(dtype=Any),
     rows_per_env: int,
     slot_start: wp.array(dtype=wp.int32),
     env_slot: wp.array(dtype=wp.int32),
     nearest_local: wp.array2d(dtype=wp.int32),
-    local_geo: wp.array2d(dtype=wp.float32),
+    local_geo: wp.array2d(dtype=Any),
 ):
     """One thread per (env, keypoint, channel): copy the nearest point's feature row (zeros if none).
 
     ``rows_per_env == 0``: one feature row per cloud point, aligned with the cloud buffer (features
     cached per object type). ``rows_per_env == P``: row ``e * P + i`` is point ``i`` of env ``e``
-    (features recomputed per env and step).
+    (features recomputed per env and step). Generic over the element type: float32, or vec4 views of the same
+    float32 buffers (a channel is then four floats: one 16-byte load and store per thread).
     """
     e, j, c = wp.tid()
     dim = point_features.shape[1]
     i = nearest_local[e, j]
-    value = float(0.0)
+    value = point_features.dtype(0.0)
     if i >= 0:
         row = int(0)
         if rows_per_env > 0:

@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import dexrep_warp as dw
+from dexrep_warp import features as features_module
 from dexrep_warp import reference as ref
 
 NUM_ENVS = 64
@@ -137,6 +138,36 @@ def test_torch_inputs_and_per_env_features(rng):
     features = rng.normal(size=(NUM_ENVS, clouds.max_count + 3, 16)).astype(np.float32)
     ex.gather_local_geo(torch.tensor(features, device=tdev))
     check_against_reference(ex, clouds, obj, ids, bodies, features)
+
+
+@pytest.mark.parametrize("layout", ["vec4", "odd_width", "strided", "misaligned"])
+def test_local_geo_gather_in_every_layout(rng, layout, monkeypatch):
+    """The gather moves four channels per thread (vec4 views) when the feature rows allow it -- width a multiple
+    of 4, contiguous, 16-byte aligned -- and one otherwise; every layout gives the reference's rows."""
+    clouds = object_clouds(rng, PAPER, num_points=128)
+    ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    tdev = wp.device_to_torch(DEVICE)
+    width = 6 if layout == "odd_width" else 16
+    table = torch.randn(clouds.num_points, 2 * width + 1, device=tdev)
+    if layout == "strided":  # every other column
+        features = table[:, : 2 * width : 2]
+    elif layout == "misaligned":  # contiguous, but starting one float into the buffer
+        features = table.reshape(-1)[1 : 1 + clouds.num_points * width].view(clouds.num_points, width)
+    else:
+        features = table[:, :width].contiguous()
+    assert features.is_contiguous() == (layout != "strided")
+    assert (features.data_ptr() % 16 == 0) == (layout != "misaligned")
+    views = []
+    monkeypatch.setattr(
+        features_module, "_vec4_view", lambda a, view=features_module._vec4_view: views.append(a) or view(a)
+    )
+    poison(ex)
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    ex.gather_local_geo(features)
+    assert len(views) == (2 if layout == "vec4" else 0), "the gather took the other path"
+    check_against_reference(ex, clouds, obj, ids, bodies, features.cpu().numpy(), context=layout)
 
 
 @pytest.mark.parametrize("search", WORLD_SEARCHES)
