@@ -309,6 +309,24 @@ def main(argv=None):
             stage("env[step graph]", env_step)
             stage("env+policy[step graph]", env_policy)
             env.cfg.step_graph = False
+            # the physics alone inside a torch CUDA graph, as env[step graph] runs it: is that where its extra time is?
+            outer = {}
+
+            def physics_in_torch_graph():
+                if "graph" not in outer:
+                    graph = torch.cuda.CUDAGraph()
+                    graph.register_generator_state(gen)
+                    with torch.cuda.graph(graph, stream=env._stream, capture_error_mode="thread_local"):
+                        with wp.ScopedCapture(device=device, stream=wp.get_stream(device), external=True):
+                            random_actions()
+                            sc.set_targets(
+                                sc.actuator_lower + 0.5 * (actions + 1) * (sc.actuator_upper - sc.actuator_lower)
+                            )
+                            sc.simulate(in_capture=True)
+                    outer["graph"] = graph
+                outer["graph"].replay()
+
+            stage("physics[in torch graph]", physics_in_torch_graph)
         peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
         if "physics" in results and "env" in results:
