@@ -118,6 +118,7 @@ class DexRepExtractor:
             self._candidate_d2 = wp.zeros((num_envs, n, scan_splits), dtype=wp.float32, device=self.device)
             self._candidate_local = wp.zeros((num_envs, n, scan_splits), dtype=wp.int32, device=self.device)
         self.local_geo: wp.array | None = None
+        self._local_geo_vec4: wp.array | None = None  # local_geo seen as vec4, for the four-channel gather
         self._env_slot: wp.array | None = None  # env -> cloud of the last compute(), for the gather
         self._checked_inputs = False
 
@@ -250,11 +251,12 @@ class DexRepExtractor:
         dim = flat_shape[1]
         if self.local_geo is None or self.local_geo.shape[1] != dim * self.num_keypoints:
             self.local_geo = wp.zeros((self.num_envs, dim * self.num_keypoints), dtype=wp.float32, device=self.device)
+            self._local_geo_vec4 = _vec4_view(self.local_geo) if dim % 4 == 0 else None  # made once, not per call
         if self._env_slot is None:
             raise ValueError(f"{what}: call compute() first; the gather reuses its nearest-point indices")
         src, dst = features, self.local_geo
-        if dim % 4 == 0 and features.is_contiguous and features.ptr % 16 == 0:  # four channels per thread
-            src, dst = _vec4_view(features), _vec4_view(self.local_geo)
+        if self._local_geo_vec4 is not None and features.is_contiguous and features.ptr % 16 == 0:
+            src, dst = _vec4_view(features), self._local_geo_vec4  # four channels per thread
         wp.launch(
             K.gather_local_geo_kernel,
             dim=(self.num_envs, self.num_keypoints, src.shape[1]),

@@ -109,6 +109,20 @@ def box_distance_sq(q: wp.vec3, lower: wp.vec3, upper: wp.vec3) -> float:
     return wp.length_sq(d)
 
 
+@wp.func
+def keypoint_in_cloud_frame(
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    e: int,
+    j: int,
+) -> wp.vec3:
+    """Keypoint j of env e in the frame of the env's cloud (where the scans compare it with the points)."""
+    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    return wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+
+
 @wp.kernel
 def nearest_scan_kernel(
     cloud_points: wp.array(dtype=wp.vec3),
@@ -136,9 +150,8 @@ def nearest_scan_kernel(
     """
     e, j, k = wp.tid()
     splits = candidate_d2.shape[2]
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
     s = env_slot[e]
-    q = wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+    q = keypoint_in_cloud_frame(body_q, keypoint_body, keypoint_offset, cloud_to_world, e, j)
     best = int(-1)
     best_d2 = FLOAT_MAX
     # NaN fails the test, so a non-finite pose finds nothing
@@ -213,9 +226,8 @@ def nearest_chunks_kernel(
     """
     e, j, k = wp.tid()
     splits = candidate_d2.shape[2]
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
     s = env_slot[e]
-    q = wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+    q = keypoint_in_cloud_frame(body_q, keypoint_body, keypoint_offset, cloud_to_world, e, j)
     best = int(-1)
     best_d2 = FLOAT_MAX
     bound = sigma_max * sigma_max

@@ -166,7 +166,8 @@ def test_local_geo_gather_in_every_layout(rng, layout, monkeypatch):
     poison(ex)
     ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
     ex.gather_local_geo(features)
-    assert len(views) == (2 if layout == "vec4" else 0), "the gather took the other path"
+    feature_views = [v for v in views if v.ptr != ex.local_geo.ptr]  # f_l's own view is made once, at allocation
+    assert len(feature_views) == (1 if layout == "vec4" else 0), "the gather took the other path"
     check_against_reference(ex, clouds, obj, ids, bodies, features.cpu().numpy(), context=layout)
 
 

@@ -247,9 +247,12 @@ def main(argv=None):
         stage("mjwarp", lambda: raw_captured(True))
         stage("mjwarp[no rne]", lambda: raw_captured(False))
 
-        def physics():
+        def random_targets():
             random_actions()
             sc.set_targets(sc.actuator_lower + 0.5 * (actions + 1) * (sc.actuator_upper - sc.actuator_lower))
+
+        def physics():
+            random_targets()
             sc.simulate()
 
         stage("physics", physics)
@@ -318,10 +321,7 @@ def main(argv=None):
                     graph.register_generator_state(gen)
                     with torch.cuda.graph(graph, stream=env._stream, capture_error_mode="thread_local"):
                         with wp.ScopedCapture(device=device, stream=wp.get_stream(device), external=True):
-                            random_actions()
-                            sc.set_targets(
-                                sc.actuator_lower + 0.5 * (actions + 1) * (sc.actuator_upper - sc.actuator_lower)
-                            )
+                            random_targets()
                             sc.simulate(in_capture=True)
                     outer["graph"] = graph
                 outer["graph"].replay()
