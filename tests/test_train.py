@@ -76,6 +76,10 @@ def test_resume_from_a_slim_copy(trained, tmp_path, capsys):
               "--log_dir", str(tmp_path / "slim")])  # fmt: skip
     assert "Adam starts afresh" in capsys.readouterr().out
     assert (tmp_path / "slim" / "model_2.pt").is_file()
+    # keeping the continued run again replaces the earlier copy
+    slim_checkpoint.main([str(tmp_path / "slim" / "model_2.pt"), str(tmp_path / "kept")])
+    slim_checkpoint.main([str(log_dir / "model_1.pt"), str(tmp_path / "kept")])
+    assert [p.name for p in (tmp_path / "kept").glob("model_*.pt")] == ["model_1.pt"]
 
 
 def test_other_localgeo_weights_are_refused(trained, tmp_path):

@@ -2,9 +2,9 @@
 
     python train/slim_checkpoint.py logs/reorient/dexrep_seed0/model_721.pt train/runs/reorient/dexrep_seed0/
 
-Writes DST/model_N.pt (actor, critic, iteration, infos) and copies run_config.json and the TensorBoard event files
-beside it, so that ``run.py --resume DST/model_N.pt`` continues the run and its curve on a fresh checkout (Adam's
-moments start afresh; run.py says so).
+Writes DST/model_N.pt (actor, critic, iteration, infos; earlier model_*.pt there are removed) and copies
+run_config.json and the TensorBoard event files beside it, so that ``run.py --resume DST/model_N.pt`` continues the
+run and its curve on a fresh checkout (Adam's moments start afresh; run.py says so).
 """
 
 from __future__ import annotations
@@ -25,6 +25,9 @@ def main(argv=None):
         raise SystemExit(f"slim_checkpoint: {src} is not a checkpoint with a run_config.json beside it")
     saved = torch.load(src, map_location="cpu", weights_only=False)
     dst.mkdir(parents=True, exist_ok=True)
+    for old in dst.glob("model_*.pt"):  # a kept run is its newest checkpoint: the tree (and each carry) stays small
+        if old.name != src.name:
+            old.unlink()
     torch.save({k: v for k, v in saved.items() if "optimizer" not in k}, dst / src.name)
     for f in [src.parent / "run_config.json", *src.parent.glob("events.out.tfevents.*")]:
         shutil.copy2(f, dst / f.name)
