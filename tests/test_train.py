@@ -6,8 +6,10 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from dexrep_warp import localgeo as lg
 from dexrep_warp.assets import manifest as mf
@@ -143,6 +145,13 @@ def test_eval_and_curves(trained, tmp_path):
     # the env is the training one (its encoder, from run_config.json), one episode per object of the split
     assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
-    assert (tmp_path / "rollout_test.gif").stat().st_size > 10000
+    # the video: env 0 rendered by MuJoCo every other control step (21 steps -> 11 frames), object (orange) and
+    # goal ghost (translucent green over the grey floor) both in view
+    with Image.open(tmp_path / "rollout_test.gif") as gif:
+        assert gif.n_frames == 11
+        rgb = np.asarray(gif.convert("RGB"), dtype=np.int32)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    assert ((r > 180) & (g > 90) & (g < 170) & (b < 90)).sum() > 500  # the object
+    assert ((g > r + 40) & (g > b + 40)).sum() > 200  # the goal
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])
     assert (tmp_path / "curves.png").stat().st_size > 1000

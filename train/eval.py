@@ -7,7 +7,8 @@ Deterministic policy (the mean action), one episode per env, ``--episodes_per_ob
 run_config.json, then --set). Per object and per split: success rate (final rotation
 distance < 0.1 rad), successes per episode (goals reached, each re-drawn in place) and mean episode
 reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out); --video
-adds rollout_<split>.gif, a 3-D point rendering of env 0's first 300 steps.
+adds rollout_<split>.gif: env 0's first 300 steps drawn by MuJoCo's renderer (headless EGL), at real time,
+the goal shown as a translucent green copy of the object.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from dexrep_warp import quat
@@ -26,42 +26,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
 
 
-def write_rollout_gif(frames: list[dict], clouds: list, path: Path, fps: int = 30) -> None:
-    """A 3-D point rendering of one env's rollout: hand bodies (blue), the object's DexRep cloud (orange) and
-    the goal orientation as a frame of three axes at the object's position (dashed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
-    from scipy.spatial.transform import Rotation
-
-    fig = plt.figure(figsize=(5, 5))
-    ax = fig.add_subplot(projection="3d")
-    center = frames[0]["object"][:3]
-
-    def draw(i):
-        f = frames[i]
-        ax.cla()
-        pts = Rotation.from_quat(f["object"][3:]).apply(clouds[f["object_id"]][::8]) + f["object"][:3]
-        ax.scatter(*f["hand"].T, s=18, c="tab:blue")
-        ax.scatter(*pts.T, s=2, c="tab:orange")
-        for axis in Rotation.from_quat(f["goal"]).as_matrix().T:
-            ax.plot(*np.stack([f["object"][:3], f["object"][:3] + 0.06 * axis]).T, "k--", lw=1)
-        for k, set_lim in enumerate((ax.set_xlim, ax.set_ylim, ax.set_zlim)):
-            set_lim(center[k] - 0.12, center[k] + 0.12)
-        ax.set_title(f"step {i}   rotation to goal {f['theta']:.2f} rad")
-
-    FuncAnimation(fig, draw, frames=len(frames)).save(str(path), writer=PillowWriter(fps=fps))
-    plt.close(fig)
-
-
 def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
                    overrides: list[str] = (), video: Path | None = None, video_steps: int = 300):  # fmt: skip
     from rsl_rl.runners import OnPolicyRunner
 
     from dexrep_warp.assets import manifest as mf
     from dexrep_warp.tasks import get_task
+    from dexrep_warp.tasks.render import WorldCamera, write_gif
 
     task = get_task(run_config["task"])
     names = mf.split_objects(run_config["task"], split)
@@ -90,6 +61,8 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     obs = env.get_observations()
     tol = env.cfg.reward.success_tolerance
     frames = []
+    camera = WorldCamera(env.scene, world=0) if video is not None else None
+    frame_every = max(1, round(1.0 / (30.0 * env_cfg.scene.control_dt)))  # 30 frames per simulated second
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
             actions = policy(obs)
@@ -100,24 +73,20 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
             success = torch.where(now, env.last_episode_success.float(), success)
             goals = torch.where(now, env.last_episode_goals, goals)
             finished |= done
-            if video is not None and step < video_steps:
+            if camera is not None and step < video_steps and step % frame_every == 0:
                 sc = env.scene
-                frames.append({
-                    "hand": sc.body_q[0, : len(sc.hand_body_names) - 1, :3].cpu().numpy(),  # without floor0
-                    "object": sc.body_q[0, sc.object_body].cpu().numpy(),
-                    "object_id": int(sc.object_id[0]),
-                    "goal": env.goal_quat[0].cpu().numpy(),
-                    "theta": float(quat.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0]),
-                })  # fmt: skip
+                theta = float(quat.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0])
+                caption = (f"{names[int(sc.object_id[0])]}\nstep {step}\nrotation to goal {theta:.2f} rad\n"
+                           f"goals reached {int(env.successes[0])}")  # fmt: skip
+                frames.append(camera.render(env.goal_quat[0], caption))
             if step % 100 == 0:  # one host read per 100 steps
                 print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
                 if bool(finished.all()):
                     break
-    if video is not None:
-        points = env.clouds.points.numpy()
-        clouds = [points[s : s + c] for s, c in zip(env.clouds.starts_host, env.clouds.counts_host)]
-        write_rollout_gif(frames, clouds, video)
-        print(f"  wrote {video}")
+    if camera is not None:
+        camera.close()
+        write_gif(frames, video, fps=1.0 / (frame_every * env_cfg.scene.control_dt))
+        print(f"  wrote {video} ({len(frames)} frames)")
     ids = env.scene.object_id.long()
     rows = []
     for k, name in enumerate(names):

@@ -1,0 +1,155 @@
+"""Rollout videos: one world of a HandObjectScene drawn by MuJoCo's renderer, headless (EGL: a GPU or Mesa).
+
+    camera = WorldCamera(env.scene, world=0)
+    frames = [camera.render(goal_quat=env.goal_quat[0], caption=f"step {i}") for i in ...]   # (H, W, 3) uint8
+    write_gif(frames, "rollout.gif", fps=30)
+
+The world is drawn from MuJoCo Warp's own state and model rows (qpos, and the per-world geom rows that hold the
+world's object), so the picture is exactly what the physics simulates: the hand's collision geoms and the object's
+convex parts. The goal orientation is a translucent green copy of the object, turned to the goal about the
+object's origin: when the two coincide the goal is reached.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+# MuJoCo Warp's per-world model rows that say which object a world holds and where its convex parts sit
+_WORLD_GEOM_ROWS = ("geom_dataid", "geom_size", "geom_pos", "geom_quat", "geom_rbound")
+_HIDDEN_GROUP = 5  # geom group of the padded (empty) mesh slots; not drawn
+_HAND_RGBA = (0.55, 0.62, 0.72, 1.0)
+_OBJECT_RGBA = (0.93, 0.55, 0.18, 1.0)
+_GOAL_RGBA = (0.2, 0.85, 0.3, 0.35)
+_FLOOR_RGBA = (0.82, 0.84, 0.86, 1.0)
+
+
+def _gl_context(width: int, height: int):
+    """MuJoCo's GL context for ``MUJOCO_GL`` (default egl: no display needed). Chosen here rather than at
+    ``import mujoco``, which Newton does long before a video is asked for."""
+    backend = os.environ.get("MUJOCO_GL", "egl").lower()
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    elif backend in ("glfw", "glx"):
+        from mujoco.glfw import GLContext
+    else:
+        raise ValueError(f"MUJOCO_GL={backend!r}: use egl (headless, default), osmesa or glfw")
+    return GLContext(width, height)
+
+
+class WorldCamera:
+    """Renders world ``world`` of ``scene`` as it is now (call after a step); ``close()`` frees the GL context."""
+
+    def __init__(self, scene, world: int = 0, width: int = 400, height: int = 400, distance: float = 0.42,
+                 azimuth: float = 150.0, elevation: float = -35.0):  # fmt: skip
+        import mujoco
+
+        if not 0 <= world < scene.num_envs:
+            raise ValueError(f"WorldCamera: world {world} is not in 0..{scene.num_envs - 1}")
+        self.scene, self.world, self.width, self.height = scene, world, width, height
+        self.model = copy.copy(scene.solver.mj_model)  # the one-world template; recoloured and re-filled per frame
+        self.data = mujoco.MjData(self.model)
+        to_newton = scene.solver.mjc_body_to_newton.numpy().reshape(-1, self.model.nbody)[0]  # world 0: local ids
+        self._object_body = int(np.flatnonzero(to_newton == scene.object_body)[0])  # its MuJoCo body
+        self._object_geoms = np.flatnonzero(self.model.geom_bodyid == self._object_body)
+        hand = (self.model.geom_bodyid > 0) & (self.model.geom_bodyid != self._object_body)
+        self.model.geom_rgba[hand] = _HAND_RGBA
+        self.model.geom_rgba[self._object_geoms] = _OBJECT_RGBA
+        self.model.geom_rgba[self.model.geom_bodyid == 0] = _FLOOR_RGBA
+        self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
+        self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
+        self.model.vis.headlight.ambient = (0.45, 0.45, 0.45)
+        self.model.vis.headlight.diffuse = (0.6, 0.6, 0.6)
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[:] = 1
+        self.option.geomgroup[_HIDDEN_GROUP] = 0
+        self.option.sitegroup[:] = 0  # fingertip and keypoint sites would clutter the picture
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        self.camera.lookat[:] = scene.spawn_pos
+        self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
+        self._gl = _gl_context(width, height)
+        self._gl.make_current()
+        self._scene = mujoco.MjvScene(self.model, maxgeom=2 * self.model.ngeom + 100)
+        self._context = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._pixels = np.empty((height, width, 3), dtype=np.uint8)
+
+    def _load_world(self) -> None:
+        """This world's state and object rows into the CPU model (the object changes at a re-draw)."""
+        import mujoco
+
+        mjw_model, mjw_data, w = self.scene.solver.mjw_model, self.scene.solver.mjw_data, self.world
+        m = self.model
+        for name in _WORLD_GEOM_ROWS:
+            rows = getattr(mjw_model, name)
+            if rows.shape[0] > 1:  # per-world rows (a batch of one world keeps one row)
+                getattr(m, name)[:] = rows[w].numpy().reshape(getattr(m, name).shape)
+        empty = (m.geom_type == mujoco.mjtGeom.mjGEOM_MESH) & (m.geom_dataid < 0)
+        m.geom_group[empty] = _HIDDEN_GROUP
+        m.geom_group[~empty & (m.geom_group == _HIDDEN_GROUP)] = 0
+        self.data.qpos[:] = mjw_data.qpos[w].numpy()
+        mujoco.mj_kinematics(m, self.data)  # poses only: nothing here needs contacts or dynamics
+
+    def _add_goal(self, goal_quat_xyzw: np.ndarray) -> None:
+        """Append to the scene a translucent copy of the object's geoms, turned to the goal about the object's
+        origin (goal quaternion in Newton's x, y, z, w order)."""
+        import mujoco
+        from scipy.spatial.transform import Rotation
+
+        body = self._object_body
+        origin = self.data.xpos[body]
+        turn = Rotation.from_quat(goal_quat_xyzw).as_matrix() @ self.data.xmat[body].reshape(3, 3).T
+        scn = self._scene
+        for i in range(scn.ngeom):
+            g = scn.geoms[i]
+            if g.objtype != mujoco.mjtObj.mjOBJ_GEOM or g.objid not in self._object_geoms or scn.ngeom >= scn.maxgeom:
+                continue
+            ghost = scn.geoms[scn.ngeom]
+            mat = turn @ g.mat.reshape(3, 3)
+            mujoco.mjv_initGeom(ghost, g.type, g.size, origin + turn @ (g.pos - origin), mat.ravel(),
+                                np.asarray(_GOAL_RGBA, dtype=np.float32))  # fmt: skip
+            ghost.dataid = g.dataid
+            ghost.category = mujoco.mjtCatBit.mjCAT_DECOR
+            scn.ngeom += 1
+
+    def render(self, goal_quat: torch.Tensor | np.ndarray | None = None, caption: str = "") -> np.ndarray:
+        """The world now, as an (height, width, 3) uint8 image; ``goal_quat`` (x, y, z, w) adds the goal ghost."""
+        import mujoco
+
+        self._load_world()
+        self._gl.make_current()
+        mujoco.mjv_updateScene(self.model, self.data, self.option, None, self.camera,
+                               mujoco.mjtCatBit.mjCAT_ALL, self._scene)  # fmt: skip
+        if goal_quat is not None:
+            q = goal_quat.detach().cpu().numpy() if isinstance(goal_quat, torch.Tensor) else np.asarray(goal_quat)
+            self._add_goal(q.astype(np.float64))
+        viewport = mujoco.MjrRect(0, 0, self.width, self.height)
+        mujoco.mjr_render(viewport, self._scene, self._context)
+        if caption:
+            mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT, viewport, caption, "",
+                               self._context)  # fmt: skip
+        mujoco.mjr_readPixels(self._pixels, None, viewport, self._context)
+        return np.flipud(self._pixels).copy()  # OpenGL's rows run bottom-up
+
+    def close(self) -> None:
+        if self._gl is not None:
+            self._context.free()
+            self._gl.free()
+            self._gl = None
+
+
+def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 30.0) -> None:
+    """Frames (H, W, 3) uint8 as a looping GIF (Pillow, no video codec needed)."""
+    from PIL import Image
+
+    if not frames:
+        raise ValueError(f"write_gif: no frames for {path}")
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000.0 / fps), loop=0)
