@@ -2,7 +2,7 @@
 
     camera = WorldCamera(env.scene, world=0)
     frames = [camera.render(goal_quat=env.goal_quat[0], caption=f"step {i}") for i in ...]   # (H, W, 3) uint8
-    write_gif(frames, "rollout.gif", fps=30)
+    write_gif(frames, "rollout.gif", fps=30)             # several worlds side by side: tile([...]) per frame
 
 The world is drawn from MuJoCo Warp's own state and model rows (qpos, and the per-world geom rows that hold the
 world's object), so the picture is exactly what the physics simulates: the hand's collision geoms and the object's
@@ -76,8 +76,9 @@ class WorldCamera:
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
         self._gl = _gl_context(width, height)
         self._gl.make_current()
+        font = mujoco.mjtFontScale.mjFONTSCALE_150 if width >= 360 else mujoco.mjtFontScale.mjFONTSCALE_100
         self._scene = mujoco.MjvScene(self.model, maxgeom=2 * self.model.ngeom + 100)
-        self._context = mujoco.MjrContext(self.model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        self._context = mujoco.MjrContext(self.model, font)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
         self._pixels = np.empty((height, width, 3), dtype=np.uint8)
 
@@ -143,6 +144,18 @@ class WorldCamera:
             self._context.free()
             self._gl.free()
             self._gl = None
+
+
+def tile(images: list[np.ndarray], columns: int | None = None) -> np.ndarray:
+    """Same-size (H, W, 3) images in a grid, row by row (default: as square as it goes); empty cells stay black."""
+    columns = columns or int(np.ceil(np.sqrt(len(images))))
+    rows = -(-len(images) // columns)
+    h, w, c = images[0].shape
+    grid = np.zeros((rows * h, columns * w, c), dtype=images[0].dtype)
+    for i, image in enumerate(images):
+        r, k = divmod(i, columns)
+        grid[r * h : (r + 1) * h, k * w : (k + 1) * w] = image
+    return grid
 
 
 def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 30.0) -> None:

@@ -137,7 +137,8 @@ def test_unknown_task_and_override_are_clear_errors():
 def test_eval_and_curves(trained, tmp_path):
     log_dir, _ = trained
     eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
-                      "--device", "cpu", "--out", str(tmp_path), "--video", "--set", "episode_length=20"])  # fmt: skip
+                      "--device", "cpu", "--out", str(tmp_path), "--video", "--video_envs", "2",
+                      "--set", "episode_length=20"])  # fmt: skip
     result = json.loads((tmp_path / "eval.json").read_text())
     summary = result["splits"]["test"]["summary"]
     assert summary["objects"] == 12 and summary["episodes"] == 12
@@ -145,10 +146,10 @@ def test_eval_and_curves(trained, tmp_path):
     # the env is the training one (its encoder, from run_config.json), one episode per object of the split
     assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
-    # the video: env 0 rendered by MuJoCo every other control step (21 steps -> 11 frames), object (orange) and
-    # goal ghost (translucent green over the grey floor) both in view
+    # the video: envs 0 and 1 rendered by MuJoCo side by side (280 px each) every other control step (21 steps ->
+    # 11 frames), objects (orange) and goal ghosts (translucent green over the grey floor) in view
     with Image.open(tmp_path / "rollout_test.gif") as gif:
-        assert gif.n_frames == 11
+        assert gif.n_frames == 11 and gif.size == (560, 280)
         rgb = np.asarray(gif.convert("RGB"), dtype=np.int32)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     assert ((r > 180) & (g > 90) & (g < 170) & (b < 90)).sum() > 500  # the object

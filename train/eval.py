@@ -7,8 +7,8 @@ Deterministic policy (the mean action), one episode per env, ``--episodes_per_ob
 run_config.json, then --set). Per object and per split: success rate (final rotation
 distance < 0.1 rad), successes per episode (goals reached, each re-drawn in place) and mean episode
 reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out); --video
-adds rollout_<split>.gif: env 0's first 300 steps drawn by MuJoCo's renderer (headless EGL), at real time,
-the goal shown as a translucent green copy of the object.
+adds rollout_<split>.gif: the first 300 steps of the first --video_envs envs (one object each), tiled, drawn by
+MuJoCo's renderer (headless EGL) at real time, the goal shown as a translucent green copy of the object.
 """
 
 from __future__ import annotations
@@ -27,12 +27,13 @@ from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
 
 
 def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
-                   overrides: list[str] = (), video: Path | None = None, video_steps: int = 300):  # fmt: skip
+                   overrides: list[str] = (), video: Path | None = None, video_envs: int = 1,
+                   video_steps: int = 300):  # fmt: skip
     from rsl_rl.runners import OnPolicyRunner
 
     from dexrep_warp.assets import manifest as mf
     from dexrep_warp.tasks import get_task
-    from dexrep_warp.tasks.render import WorldCamera, write_gif
+    from dexrep_warp.tasks.render import WorldCamera, tile, write_gif
 
     task = get_task(run_config["task"])
     names = mf.split_objects(run_config["task"], split)
@@ -61,7 +62,10 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     obs = env.get_observations()
     tol = env.cfg.reward.success_tolerance
     frames = []
-    camera = WorldCamera(env.scene, world=0) if video is not None else None
+    cameras = []
+    if video is not None:
+        size = 400 if video_envs == 1 else 280
+        cameras = [WorldCamera(env.scene, world=w, width=size, height=size) for w in range(min(video_envs, E))]
     frame_every = max(1, round(1.0 / (30.0 * env_cfg.scene.control_dt)))  # 30 frames per simulated second
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
@@ -73,18 +77,19 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
             success = torch.where(now, env.last_episode_success.float(), success)
             goals = torch.where(now, env.last_episode_goals, goals)
             finished |= done
-            if camera is not None and step < video_steps and step % frame_every == 0:
-                sc = env.scene
-                theta = float(quat.rotation_distance(sc.body_q[:1, sc.object_body, 3:7], env.goal_quat[:1])[0])
-                caption = (f"{names[int(sc.object_id[0])]}\nstep {step}\nrotation to goal {theta:.2f} rad\n"
-                           f"goals reached {int(env.successes[0])}")  # fmt: skip
-                frames.append(camera.render(env.goal_quat[0], caption))
+            if cameras and step < video_steps and step % frame_every == 0:
+                sc, n = env.scene, len(cameras)
+                theta = quat.rotation_distance(sc.body_q[:n, sc.object_body, 3:7], env.goal_quat[:n]).tolist()
+                captions = [f"{names[int(sc.object_id[w])]}  step {step}\nto goal {theta[w]:.2f} rad  "
+                            f"goals {int(env.successes[w])}" for w in range(n)]  # fmt: skip
+                frames.append(tile([c.render(env.goal_quat[w], captions[w]) for w, c in enumerate(cameras)]))
             if step % 100 == 0:  # one host read per 100 steps
                 print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
                 if bool(finished.all()):
                     break
-    if camera is not None:
-        camera.close()
+    if cameras:
+        for c in cameras:
+            c.close()
         write_gif(frames, video, fps=1.0 / (frame_every * env_cfg.scene.control_dt))
         print(f"  wrote {video} ({len(frames)} frames)")
     ids = env.scene.object_id.long()
@@ -115,7 +120,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1000, help="eval seed (spawn poses and goals)")
     ap.add_argument("--out", default=None, help="folder for eval.json / eval.md (default: the checkpoint's)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
-    ap.add_argument("--video", action="store_true", help="also write rollout_<split>.gif of env 0 (300 steps)")
+    ap.add_argument("--video", action="store_true", help="also write rollout_<split>.gif (300 steps)")
+    ap.add_argument("--video_envs", type=int, default=1, help="envs in the video, tiled (one object each)")
     args = ap.parse_args(argv)
     ckpt = Path(args.checkpoint)
     cfg_path = ckpt.parent / "run_config.json"
@@ -129,7 +135,7 @@ def main(argv=None):
     for split in args.splits.split(","):
         video = out / f"rollout_{split}.gif" if args.video else None
         summary, rows = evaluate_split(run_config, str(ckpt), split, args.episodes_per_object, device, args.seed,
-                                       args.set, video)  # fmt: skip
+                                       args.set, video, args.video_envs)  # fmt: skip
         results["splits"][split] = {"summary": summary, "objects": rows}
     (out / "eval.json").write_text(json.dumps(results, indent=1))
     lines = [f"# {run_config['task']} / {run_config['obs']}: {ckpt.name}", "",
