@@ -58,6 +58,7 @@ class WorldCamera:
         to_newton = scene.solver.mjc_body_to_newton.numpy().reshape(-1, self.model.nbody)[0]  # world 0: local ids
         self._object_body = int(np.flatnonzero(to_newton == scene.object_body)[0])  # its MuJoCo body
         self._object_geoms = np.flatnonzero(self.model.geom_bodyid == self._object_body)
+        self._geom_group = self.model.geom_group.copy()
         hand = (self.model.geom_bodyid > 0) & (self.model.geom_bodyid != self._object_body)
         self.model.geom_rgba[hand] = _HAND_RGBA
         self.model.geom_rgba[self._object_geoms] = _OBJECT_RGBA
@@ -93,8 +94,7 @@ class WorldCamera:
             if rows.shape[0] > 1:  # per-world rows (a batch of one world keeps one row)
                 getattr(m, name)[:] = rows[w].numpy().reshape(getattr(m, name).shape)
         empty = (m.geom_type == mujoco.mjtGeom.mjGEOM_MESH) & (m.geom_dataid < 0)
-        m.geom_group[empty] = _HIDDEN_GROUP
-        m.geom_group[~empty & (m.geom_group == _HIDDEN_GROUP)] = 0
+        m.geom_group[:] = np.where(empty, _HIDDEN_GROUP, self._geom_group)
         self.data.qpos[:] = mjw_data.qpos[w].numpy()
         mujoco.mj_kinematics(m, self.data)  # poses only: nothing here needs contacts or dynamics
 
