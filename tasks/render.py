@@ -1,8 +1,12 @@
-"""Rollout videos: one world of a HandObjectScene drawn by MuJoCo's renderer, headless (EGL: a GPU or Mesa).
+"""Rollout videos: worlds of a HandObjectScene drawn by MuJoCo's renderer, headless (EGL: a GPU or Mesa).
 
-    camera = WorldCamera(env.scene, world=0)
-    frames = [camera.render(goal_quat=env.goal_quat[0], caption=f"step {i}") for i in ...]   # (H, W, 3) uint8
-    write_gif(frames, "rollout.gif", fps=30)             # several worlds side by side: tile([...]) per frame
+    recorder = RolloutRecorder(env, worlds=4)            # the first 4 worlds, tiled, 30 frames per simulated second
+    for _ in range(300):
+        env.step(policy(obs)); recorder.capture()        # keeps every k-th step (k = 2 at 60 Hz control)
+    recorder.save("rollout.gif"); recorder.close()
+
+``WorldCamera`` draws one world (``render(goal_quat, caption)`` -> (H, W, 3) uint8); the task says what to show over
+it through ``env.video_overlay(n)``: the goal rotations of the first n worlds and a caption for each.
 
 The world is drawn from MuJoCo Warp's own state and model rows (qpos, and the per-world geom rows that hold the
 world's object), so the picture is exactly what the physics simulates: the hand's collision geoms and the object's
@@ -144,6 +148,38 @@ class WorldCamera:
             self._context.free()
             self._gl.free()
             self._gl = None
+
+
+class RolloutRecorder:
+    """The first ``worlds`` worlds of a task env, tiled, one frame every k control steps (``fps`` frames per
+    simulated second), as a GIF. The env provides ``scene`` and ``video_overlay(n) -> (goals (n, 4), captions)``."""
+
+    def __init__(self, env, worlds: int = 1, fps: float = 30.0):
+        n = min(worlds, env.num_envs)
+        size = 400 if n == 1 else 280
+        self.env = env
+        self.cameras = [WorldCamera(env.scene, world=w, width=size, height=size) for w in range(n)]
+        control_dt = env.scene.cfg.control_dt
+        self.every = max(1, round(1.0 / (fps * control_dt)))
+        self.fps = 1.0 / (self.every * control_dt)
+        self.frames: list[np.ndarray] = []
+        self._steps = 0
+
+    def capture(self) -> None:
+        """Call after each env step."""
+        if self._steps % self.every == 0:
+            goals, captions = self.env.video_overlay(len(self.cameras))
+            self.frames.append(tile([c.render(goals[w], captions[w]) for w, c in enumerate(self.cameras)]))
+        self._steps += 1
+
+    def save(self, path: str | Path) -> int:
+        """Write the frames so far; returns how many."""
+        write_gif(self.frames, path, self.fps)
+        return len(self.frames)
+
+    def close(self) -> None:
+        for c in self.cameras:
+            c.close()
 
 
 def tile(images: list[np.ndarray], columns: int | None = None) -> np.ndarray:

@@ -299,6 +299,17 @@ class ReorientEnv:
             log[f"reward/{k}"] = (v * stable).sum() / n_stable
         return log
 
+    def video_overlay(self, worlds: int) -> tuple[torch.Tensor, list[str]]:
+        """What a rollout video (tasks/render.py) shows over the first ``worlds`` worlds: their goal rotations (the
+        green ghosts) and a caption each (object, episode step, rotation to the goal, goals reached)."""
+        sc, n = self.scene, worlds
+        theta = quat.rotation_distance(sc.body_q[:n, sc.object_body, 3:7], self.goal_quat[:n]).tolist()
+        ids, steps = sc.object_id[:n].tolist(), self.episode_length_buf[:n].tolist()
+        goals = self.successes[:n].tolist()
+        captions = [f"{sc.object_names[ids[w]]}  step {steps[w]}\nto goal {theta[w]:.2f} rad  goals {int(goals[w])}"
+                    for w in range(n)]  # fmt: skip
+        return self.goal_quat[:n], captions
+
     # ----------------------------------------------------------------------------------- observations
     def _compute_features(self) -> None:
         if not self._use_dexrep:

@@ -33,7 +33,8 @@ def trained(tmp_path_factory):
     log_dir = root / "run"
     # the CPU smoke command: fewer envs than train objects, so the first four objects
     run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2", "--log_dir",
-              str(log_dir), "--set", f"localgeo_encoder='{encoder}'"])  # fmt: skip
+              str(log_dir), "--set", f"localgeo_encoder='{encoder}'", "--video", "--video_interval", "8",
+              "--video_length", "5"])  # fmt: skip
     return log_dir, encoder
 
 
@@ -46,6 +47,11 @@ def test_run_writes_checkpoints_logs_and_checked_exports(trained):
     cfg = json.loads((log_dir / "run_config.json").read_text())
     assert cfg["obs"] == "dexrep" and cfg["env"]["num_envs"] == 4
     assert cfg["env"]["objects"] == mf.split_objects("reorient", "train")[:4]
+    # --video: 2 iterations x 8 steps, a video started every 8 steps, 5 steps each, a frame every other step
+    videos = sorted(p.name for p in (log_dir / "videos").iterdir())
+    assert videos == ["iteration_0.gif", "iteration_1.gif"]
+    with Image.open(log_dir / "videos" / "iteration_1.gif") as gif:
+        assert gif.n_frames == 3 and gif.size == (400, 400)
 
 
 def test_resume_continues_and_refuses_another_configuration(trained):

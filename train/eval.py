@@ -20,8 +20,6 @@ from pathlib import Path
 
 import torch
 
-from dexrep_warp import quat
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
 
@@ -33,7 +31,7 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
 
     from dexrep_warp.assets import manifest as mf
     from dexrep_warp.tasks import get_task
-    from dexrep_warp.tasks.render import WorldCamera, tile, write_gif
+    from dexrep_warp.tasks.render import RolloutRecorder
 
     task = get_task(run_config["task"])
     names = mf.split_objects(run_config["task"], split)
@@ -61,12 +59,7 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     ep_reward = torch.zeros(E, device=env.device)
     obs = env.get_observations()
     tol = env.cfg.reward.success_tolerance
-    frames = []
-    cameras = []
-    if video is not None:
-        size = 400 if video_envs == 1 else 280
-        cameras = [WorldCamera(env.scene, world=w, width=size, height=size) for w in range(min(video_envs, E))]
-    frame_every = max(1, round(1.0 / (30.0 * env_cfg.scene.control_dt)))  # 30 frames per simulated second
+    recorder = RolloutRecorder(env, video_envs) if video is not None else None
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
             actions = policy(obs)
@@ -77,21 +70,15 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
             success = torch.where(now, env.last_episode_success.float(), success)
             goals = torch.where(now, env.last_episode_goals, goals)
             finished |= done
-            if cameras and step < video_steps and step % frame_every == 0:
-                sc, n = env.scene, len(cameras)
-                theta = quat.rotation_distance(sc.body_q[:n, sc.object_body, 3:7], env.goal_quat[:n]).tolist()
-                captions = [f"{names[int(sc.object_id[w])]}  step {step}\nto goal {theta[w]:.2f} rad  "
-                            f"goals {int(env.successes[w])}" for w in range(n)]  # fmt: skip
-                frames.append(tile([c.render(env.goal_quat[w], captions[w]) for w, c in enumerate(cameras)]))
+            if recorder is not None and step < video_steps:
+                recorder.capture()
             if step % 100 == 0:  # one host read per 100 steps
                 print(f"  [{split}] step {step}: {int(finished.sum())}/{E} episodes finished", flush=True)
                 if bool(finished.all()):
                     break
-    if cameras:
-        for c in cameras:
-            c.close()
-        write_gif(frames, video, fps=1.0 / (frame_every * env_cfg.scene.control_dt))
-        print(f"  wrote {video} ({len(frames)} frames)")
+    if recorder is not None:
+        recorder.close()
+        print(f"  wrote {video} ({recorder.save(video)} frames)")
     ids = env.scene.object_id.long()
     rows = []
     for k, name in enumerate(names):

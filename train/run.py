@@ -9,6 +9,7 @@ Without a GPU it falls back to a small CPU configuration (4 envs, 2 iterations) 
 --log_dir (TensorBoard curves, checkpoints every save_interval iterations, run_config.json); at the end
 the policy is exported to TorchScript and ONNX with its encoders, and both exports are checked against the
 live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
+--video adds rollout GIFs of the training envs every --video_interval env steps (<log_dir>/videos/).
 """
 
 from __future__ import annotations
@@ -96,6 +97,10 @@ def parse_args(argv=None):
     ap.add_argument("--log_dir", default=None, help="default: logs/<task>/<obs>_seed<seed>")
     ap.add_argument("--localgeo_mode", default=None, help="cached | per_step")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
+    ap.add_argument("--video", action="store_true", help="rollout GIFs of the training envs in <log_dir>/videos/")
+    ap.add_argument("--video_interval", type=int, default=2000, help="env steps between video starts")
+    ap.add_argument("--video_length", type=int, default=300, help="env steps per video")
+    ap.add_argument("--video_envs", type=int, default=1, help="envs per video, tiled")
     return ap.parse_args(argv)
 
 
@@ -153,6 +158,9 @@ def main(argv=None):
         runner.load(args.resume, load_cfg=load_cfg, map_location=args.device)
         note = "" if with_optimizer else "; no optimizer state in it: Adam starts afresh"
         print(f"resumed from {args.resume} (iteration {runner.current_learning_iteration}){note}")
+    video = None
+    if args.video:
+        video = TrainingVideo(runner, env, log_dir / "videos", args.video_interval, args.video_length, args.video_envs)
     progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes)
     runner.iteration_callbacks.append(progress)
     remaining = args.max_iterations
@@ -165,6 +173,9 @@ def main(argv=None):
         it = runner.current_learning_iteration
         runner.save(str(log_dir / f"model_{it}.pt"))
         print(f"run.py: --minutes {args.minutes} reached at iteration {it}; saved {log_dir / f'model_{it}.pt'}")
+    finally:
+        if video is not None:
+            video.finish()
     export_and_check(runner, env, log_dir)
 
 
@@ -209,6 +220,48 @@ class ProgressLine:
               f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
         if self.minutes is not None and now - self.t0 > 60 * self.minutes:
             raise _TimeBudgetReached
+
+
+class TrainingVideo:
+    """--video: every --video_interval env steps (from the run's first step), the next --video_length steps of the
+    training rollouts (the stochastic policy, as it learns) as <log_dir>/videos/iteration_N.gif, N the PPO iteration
+    it starts in. It renders on the host, so the env-steps/s of the iterations it records drop."""
+
+    def __init__(self, runner, env, out: Path, interval: int, length: int, worlds: int):
+        if interval < length:
+            raise SystemExit(f"--video_interval {interval} must be at least --video_length {length}")
+        self.runner, self.env, self.out = runner, env, out
+        self.interval, self.length, self.worlds = interval, length, worlds
+        self.recorder, self.iteration, self.step_count, self.recorded = None, 0, 0, 0
+        self._env_step = env.step
+        env.step = self._step  # the runner's env.step calls pass through here
+
+    def _step(self, actions):
+        if self.recorder is None and self.step_count % self.interval == 0:
+            from dexrep_warp.tasks.render import RolloutRecorder
+
+            last = self.runner.current_learning_iteration
+            self.recorder, self.recorded = RolloutRecorder(self.env, self.worlds), 0
+            self.iteration = 0 if last is None else last + 1
+        out = self._env_step(actions)
+        self.step_count += 1
+        if self.recorder is not None:
+            self.recorder.capture()
+            self.recorded += 1
+            if self.recorded == self.length:
+                self.finish()
+        return out
+
+    def finish(self) -> None:
+        """Write the video being recorded, if any (a shorter one when training stops first)."""
+        if self.recorder is None:
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        path = self.out / f"iteration_{self.iteration}.gif"
+        frames = self.recorder.save(path)
+        self.recorder.close()
+        self.recorder = None
+        print(f"run.py: wrote {path} ({frames} frames)")
 
 
 def export_and_check(runner, env, log_dir: Path) -> None:
