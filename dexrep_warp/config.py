@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 SURFACE_LAYOUTS = ("normals_first", "interleaved")
 OCCUPANCY_MODES = ("any_point", "near_center")
-NEAREST_SEARCHES = ("scan", "chunks", "hashgrid")
+NEAREST_SEARCHES = ("auto", "scan", "chunks", "hashgrid")
 
 
 @dataclass(frozen=True)
@@ -27,8 +27,9 @@ class DexRepConfig:
     nearest_search: How Surface finds each keypoint's nearest point, all exact: "scan" (every point of
         the env's cloud, split over several threads per keypoint), "chunks" (the cloud in spatially compact
         chunks of 32 points; chunks whose bounding box is farther than the best point so far are skipped;
-        ObjectClouds only) or "hashgrid" (``wp.HashGrid`` queries with a radius growing up to sigma_max).
-        docs/benchmarks.md measures them (issue 2).
+        ObjectClouds only), "hashgrid" (``wp.HashGrid`` queries with a radius growing up to sigma_max) or
+        "auto" (default): the fastest measured on an H100 for the clouds given, "chunks" for ObjectClouds and
+        "scan" for WorldClouds (docs/benchmarks.md, issue 2).
     cell_size: Hash-grid cell width for "hashgrid"; None picks voxel_size.
     first_search_radius: First radius of the hash-grid search (it doubles up to sigma_max); None picks
         the cell size.
@@ -40,7 +41,7 @@ class DexRepConfig:
     normalize_distance: bool = True
     surface_layout: str = "normals_first"
     occupancy_mode: str = "any_point"
-    nearest_search: str = "scan"
+    nearest_search: str = "auto"
     cell_size: float | None = None
     first_search_radius: float | None = None
 

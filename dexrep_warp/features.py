@@ -13,6 +13,9 @@ from dexrep_warp.clouds import ObjectClouds, WorldClouds
 from dexrep_warp.config import HandSpec
 from dexrep_warp.kernels import dexrep as K
 
+# threads per keypoint when scan_splits is None: the fastest of each search at 8192 envs on an H100 (issue 2)
+DEFAULT_SPLITS = {"scan": 8, "chunks": 2}
+
 
 def resolve_links(links: Sequence[str], body_names: Sequence[str], what: str) -> list[int]:
     """Index of each link in ``body_names``: an exact name, else the unique name whose last component
@@ -58,8 +61,10 @@ class DexRepExtractor:
 
     For handover, make one extractor per hand over the same clouds.
 
+    nearest_search: the search in use (``config.nearest_search`` with "auto" resolved for these clouds).
     scan_splits: threads per keypoint of the "scan" search (each scans every scan_splits-th point) and of the
-        "chunks" search (each takes every scan_splits-th chunk).
+        "chunks" search (each takes every scan_splits-th chunk); None picks the fastest measured at 8192 envs on an
+        H100 (scan 8, chunks 2; docs/benchmarks.md).
     """
 
     def __init__(
@@ -68,7 +73,7 @@ class DexRepExtractor:
         body_names: Sequence[str],
         clouds: ObjectClouds | WorldClouds,
         num_envs: int,
-        scan_splits: int = 8,
+        scan_splits: int | None = None,
     ):
         if not isinstance(clouds, (ObjectClouds, WorldClouds)):
             raise ValueError(
@@ -78,13 +83,18 @@ class DexRepExtractor:
             raise ValueError(f"DexRepExtractor: num_envs must be a positive int, got {num_envs!r}")
         if hand.num_keypoints == 0:
             raise ValueError(f"DexRepExtractor: hand {hand.name!r} has no keypoints")
+        search = hand.config.nearest_search
+        if search == "auto":
+            search = "chunks" if isinstance(clouds, ObjectClouds) else "scan"
+        if scan_splits is None:
+            scan_splits = DEFAULT_SPLITS.get(search, 1)
         if not (isinstance(scan_splits, int) and scan_splits >= 1):
             raise ValueError(f"DexRepExtractor: scan_splits must be a positive int, got {scan_splits!r}")
-        if hand.config.nearest_search == "hashgrid" and clouds.grid_ids is None:
+        if search == "hashgrid" and clouds.grid_ids is None:
             raise ValueError(
                 "DexRepExtractor: nearest_search='hashgrid' needs clouds built with a cell_size (got cell_size=None)"
             )
-        if hand.config.nearest_search == "chunks" and not isinstance(clouds, ObjectClouds):
+        if search == "chunks" and not isinstance(clouds, ObjectClouds):
             raise ValueError(
                 "DexRepExtractor: nearest_search='chunks' needs ObjectClouds (WorldClouds change every step and "
                 "have no chunks); use nearest_search='scan'"
@@ -93,6 +103,7 @@ class DexRepExtractor:
             raise ValueError(f"DexRepExtractor: WorldClouds holds {clouds.num_clouds} envs, num_envs is {num_envs}")
         self.hand = hand
         self.config = hand.config
+        self.nearest_search = search
         self.clouds = clouds
         self.device = clouds.device
         self.num_envs = num_envs
@@ -114,7 +125,7 @@ class DexRepExtractor:
         self.nearest_index = wp.full((num_envs, n), -1, dtype=wp.int32, device=self.device)
         self.keypoints = wp.zeros((num_envs, n), dtype=wp.vec3, device=self.device)
         self._cloud_to_anchor = wp.zeros(num_envs, dtype=wp.transform, device=self.device)
-        if cfg.nearest_search in ("scan", "chunks"):  # per-split candidates, reduced by a second kernel
+        if search in ("scan", "chunks"):  # per-split candidates, reduced by a second kernel
             self._candidate_d2 = wp.zeros((num_envs, n, scan_splits), dtype=wp.float32, device=self.device)
             self._candidate_local = wp.zeros((num_envs, n, scan_splits), dtype=wp.int32, device=self.device)
         self.local_geo: wp.array | None = None
@@ -169,7 +180,7 @@ class DexRepExtractor:
         E, n = self.num_envs, self.num_keypoints
         distance_scale = 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0
         normals_first = int(cfg.surface_layout == "normals_first")
-        if cfg.nearest_search == "hashgrid":
+        if self.nearest_search == "hashgrid":
             wp.launch(
                 K.surface_kernel,
                 dim=(E, n),
@@ -182,7 +193,7 @@ class DexRepExtractor:
                 device=self.device,
             )  # fmt: skip
         else:  # "scan" or "chunks": each split's best candidate, then the best of them
-            if cfg.nearest_search == "chunks":
+            if self.nearest_search == "chunks":
                 kernel = K.nearest_chunks_kernel
                 cloud = [c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower,
                          c.chunk_upper, c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper]  # fmt: skip

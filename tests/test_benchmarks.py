@@ -62,7 +62,7 @@ def test_bench_env_runs_every_stage(tmp_path):
     bench_env.main(["--commit", "dry-run", "--out", str(tmp_path)])
     r = records(tmp_path / "bench_env.json")
     assert not [n for n in r if n.startswith("failed")]
-    stages = ("mjwarp", "mjwarp[no rne]", "physics", "env", "env[chunks search]", "env[objects fixed]",
+    stages = ("mjwarp", "mjwarp[no rne]", "physics", "env", "env[scan search]", "env[objects fixed]",
               "redraw_objects[row copy]", "notify_model_changed[set_const]", "env+policy",
               "env[per_step bf16]")  # fmt: skip
     for stage in stages:

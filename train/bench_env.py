@@ -266,7 +266,7 @@ def main(argv=None):
         # the same step with the other exact nearest-point search of the rigid clouds (same features, other kernel)
         default_dexrep = env.dexrep
         hand = default_dexrep.hand
-        other = "chunks" if hand.config.nearest_search != "chunks" else "scan"
+        other = "chunks" if default_dexrep.nearest_search != "chunks" else "scan"
         other_hand = dataclasses.replace(hand, config=dataclasses.replace(hand.config, nearest_search=other))
         env.dexrep = dw.DexRepExtractor(other_hand, sc.hand_body_names + ["object"], env.clouds, E)
         stage(f"env[{other} search]", env_step)
