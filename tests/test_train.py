@@ -138,6 +138,10 @@ def test_unknown_task_and_override_are_clear_errors():
         run.main(["--task", "juggle", "--device", "cpu"])
     with pytest.raises(SystemExit, match="unknown field 'nconmx'"):
         run.main(["--task", "reorient", "--device", "cpu", "--set", "scene.solver.nconmx=5"])
+    with pytest.raises(SystemExit, match="--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval"):
+        run.main(["--task", "reorient", "--device", "cpu", "--video", "--video_length", "3000"])
+    with pytest.raises(SystemExit, match="--video_envs 0: the video needs at least one env"):
+        eval_script.main(["--checkpoint", "none.pt", "--video", "--video_envs", "0"])
 
 
 def test_eval_and_curves(trained, tmp_path):

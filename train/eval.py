@@ -110,6 +110,8 @@ def main(argv=None):
     ap.add_argument("--video", action="store_true", help="also write rollout_<split>.gif (300 steps)")
     ap.add_argument("--video_envs", type=int, default=1, help="envs in the video, tiled (one object each)")
     args = ap.parse_args(argv)
+    if args.video_envs < 1:
+        raise SystemExit(f"--video_envs {args.video_envs}: the video needs at least one env")
     ckpt = Path(args.checkpoint)
     cfg_path = ckpt.parent / "run_config.json"
     if not ckpt.is_file() or not cfg_path.is_file():

@@ -106,6 +106,9 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.video and not (args.video_envs >= 1 and 1 <= args.video_length <= args.video_interval):
+        raise SystemExit(f"--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval, got "
+                         f"{args.video_envs}, {args.video_length}, {args.video_interval}")  # fmt: skip
     from dexrep_warp.tasks import get_task
 
     task = get_task(args.task)
@@ -228,8 +231,6 @@ class TrainingVideo:
     it starts in. It renders on the host, so the env-steps/s of the iterations it records drop."""
 
     def __init__(self, runner, env, out: Path, interval: int, length: int, worlds: int):
-        if interval < length:
-            raise SystemExit(f"--video_interval {interval} must be at least --video_length {length}")
         self.runner, self.env, self.out = runner, env, out
         self.interval, self.length, self.worlds = interval, length, worlds
         self.recorder, self.iteration, self.step_count, self.recorded = None, 0, 0, 0
