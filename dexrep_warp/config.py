@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 SURFACE_LAYOUTS = ("normals_first", "interleaved")
 OCCUPANCY_MODES = ("any_point", "near_center")
-NEAREST_SEARCHES = ("auto", "scan", "chunks", "hashgrid")
+NEAREST_SEARCHES = ("auto", "scan", "chunks", "chunks_block", "hashgrid")
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,9 @@ class DexRepConfig:
     nearest_search: How Surface finds each keypoint's nearest point, all exact: "scan" (every point of
         the env's cloud, split over several threads per keypoint), "chunks" (the cloud in spatially compact
         chunks of 32 points; chunks whose bounding box is farther than the best point so far are skipped;
-        ObjectClouds only), "hashgrid" (``wp.HashGrid`` queries with a radius growing up to sigma_max) or
+        ObjectClouds only), "chunks_block" (the same chunks searched nearest box first by one 32-thread block
+        per keypoint, each thread one point of a chunk; ObjectClouds only), "hashgrid" (``wp.HashGrid``
+        queries with a radius growing up to sigma_max) or
         "auto" (default): the fastest measured on an H100 for the clouds given, "chunks" for ObjectClouds and
         "scan" for WorldClouds (docs/benchmarks.md, issue 2).
     cell_size: Hash-grid cell width for "hashgrid"; None picks voxel_size.

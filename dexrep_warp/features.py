@@ -64,7 +64,8 @@ class DexRepExtractor:
     nearest_search: the search in use (``config.nearest_search`` with "auto" resolved for these clouds).
     scan_splits: threads per keypoint of the "scan" search (each scans every scan_splits-th point) and of the
         "chunks" search (each takes every scan_splits-th chunk); None picks the fastest measured at 8192 envs on an
-        H100 (scan 8, chunks 2; docs/benchmarks.md).
+        H100 (scan 8, chunks 2; docs/benchmarks.md). "chunks_block" always runs one 32-thread block per keypoint
+        (one thread per block on Warp's CPU device unless ``wp.config.enable_cpu_blocks`` is set).
     """
 
     def __init__(
@@ -94,9 +95,9 @@ class DexRepExtractor:
             raise ValueError(
                 "DexRepExtractor: nearest_search='hashgrid' needs clouds built with a cell_size (got cell_size=None)"
             )
-        if search == "chunks" and not isinstance(clouds, ObjectClouds):
+        if search in ("chunks", "chunks_block") and not isinstance(clouds, ObjectClouds):
             raise ValueError(
-                "DexRepExtractor: nearest_search='chunks' needs ObjectClouds (WorldClouds change every step and "
+                f"DexRepExtractor: nearest_search={search!r} needs ObjectClouds (WorldClouds change every step and "
                 "have no chunks); use nearest_search='scan'"
             )
         if isinstance(clouds, WorldClouds) and clouds.num_clouds != num_envs:
@@ -180,7 +181,21 @@ class DexRepExtractor:
         E, n = self.num_envs, self.num_keypoints
         distance_scale = 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0
         normals_first = int(cfg.surface_layout == "normals_first")
-        if self.nearest_search == "hashgrid":
+        if self.nearest_search == "chunks_block":
+            wp.launch_tiled(
+                K.nearest_chunks_block_kernel,
+                dim=(E, n),
+                inputs=[
+                    c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower, c.chunk_upper,
+                    c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper, c.normals, c.slot_start,
+                    env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
+                    cfg.sigma_max, distance_scale, normals_first,
+                ],
+                outputs=[self.surface, self.nearest_index, self.keypoints],
+                block_dim=K.CHUNK_BLOCK_DIM,
+                device=self.device,
+            )  # fmt: skip
+        elif self.nearest_search == "hashgrid":
             wp.launch(
                 K.surface_kernel,
                 dim=(E, n),

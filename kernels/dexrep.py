@@ -261,6 +261,144 @@ def nearest_chunks_kernel(
     candidate_local[e, j, k] = best
 
 
+# Larger than any point index: the identity of a block-wide minimum over indices.
+INDEX_MAX = wp.constant(2147483647)
+# Threads per keypoint of the "chunks_block" search: one warp, a chunk's 32 points one per thread.
+CHUNK_BLOCK_DIM = 32
+
+
+@wp.func
+def block_min_float(x: float) -> float:
+    """The minimum of x over the threads of the block, returned to every thread (cooperative: all must call)."""
+    return wp.tile_min(wp.tile(x))[0]
+
+
+@wp.func
+def block_min_int(x: int) -> int:
+    """The minimum of x over the threads of the block, returned to every thread (cooperative: all must call)."""
+    return wp.tile_min(wp.tile(x))[0]
+
+
+@wp.func
+def scan_chunk_block(
+    points: wp.array(dtype=wp.vec3),
+    point_local: wp.array(dtype=wp.int32),
+    begin: int,
+    end: int,
+    q: wp.vec3,
+    lane: int,
+    width: int,
+    best_in: int,
+    best_d2_in: float,
+):
+    """The nearest of points[begin:end] to q and best_in (smallest local index on ties), the block's threads
+    sharing the points; every thread gets the same answer."""
+    lane_d2 = FLOAT_MAX
+    lane_local = INDEX_MAX
+    i = begin + lane
+    while i < end:
+        d2 = wp.length_sq(points[i] - q)
+        local = point_local[i]
+        if d2 < lane_d2 or (d2 == lane_d2 and local < lane_local):
+            lane_d2 = d2
+            lane_local = local
+        i += width
+    d2 = block_min_float(lane_d2)
+    local = block_min_int(wp.where(lane_d2 == d2, lane_local, INDEX_MAX))
+    best = best_in
+    best_d2 = best_d2_in
+    if local != INDEX_MAX and (d2 < best_d2 or (d2 == best_d2 and local < best)):
+        best_d2 = d2
+        best = local
+    return best, best_d2
+
+
+@wp.kernel
+def nearest_chunks_block_kernel(
+    chunk_points: wp.array(dtype=wp.vec3),
+    chunk_point_local: wp.array(dtype=wp.int32),
+    chunk_begin: wp.array(dtype=wp.int32),
+    chunk_end: wp.array(dtype=wp.int32),
+    chunk_lower: wp.array(dtype=wp.vec3),
+    chunk_upper: wp.array(dtype=wp.vec3),
+    slot_chunk_start: wp.array(dtype=wp.int32),
+    slot_chunk_count: wp.array(dtype=wp.int32),
+    slot_lower: wp.array(dtype=wp.vec3),
+    slot_upper: wp.array(dtype=wp.vec3),
+    cloud_normals: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    env_slot: wp.array(dtype=wp.int32),
+    cloud_to_world: wp.array(dtype=wp.transform),
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    sigma_max: float,
+    distance_scale: float,
+    normals_first: int,
+    # outputs
+    surface: wp.array2d(dtype=wp.float32),
+    nearest_local: wp.array2d(dtype=wp.int32),
+    keypoints_world: wp.array2d(dtype=wp.vec3),
+):
+    """One block per (env, keypoint) (``wp.launch_tiled``, CHUNK_BLOCK_DIM threads): the exact nearest point
+    within sigma_max, from the same chunks as ``nearest_chunks_kernel``, and its Surface entry.
+
+    Chunks are scanned nearest box first, the block's threads together: each thread measures the boxes of
+    chunks lane, lane + width, ...; a block minimum picks the nearest box not yet scanned (ties: the smallest
+    chunk index, so the order is a strict one over (box distance, chunk) and "scanned" needs no flags); the
+    threads then take one point of that chunk each and a block minimum merges them. The search ends when no
+    unscanned box lies within the best distance so far (and sigma_max); as in the per-thread kernel, a
+    skipped chunk's points are at least as far as its box, ties included, so the answer is exact and the
+    smallest index wins ties. Every branch around a block minimum is the same in all threads of the block,
+    as cooperative calls need. With one thread per block (Warp's CPU default) this is a serial best-first
+    search with the same answer.
+    """
+    e, j, lane = wp.tid()
+    width = wp.block_dim()
+    n = keypoint_body.shape[0]
+    s = env_slot[e]
+    to_world = cloud_to_world[e]
+    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    q = wp.transform_point(wp.transform_inverse(to_world), kp)
+    best = int(-1)
+    best_d2 = FLOAT_MAX
+    bound = sigma_max * sigma_max
+    # NaN fails the test, so a non-finite pose finds nothing
+    if box_distance_sq(q, slot_lower[s], slot_upper[s]) <= bound:
+        first_chunk = slot_chunk_start[s]
+        num_chunks = slot_chunk_count[s]
+        done_d2 = float(-1.0)  # the last chunk scanned, as (box distance, chunk)
+        done_chunk = int(-1)
+        searching = bool(True)
+        while searching:
+            # this thread's nearest unscanned chunk within the bound, then the block's
+            lane_d2 = FLOAT_MAX
+            lane_chunk = INDEX_MAX
+            c = lane
+            while c < num_chunks:
+                d2 = box_distance_sq(q, chunk_lower[first_chunk + c], chunk_upper[first_chunk + c])
+                if d2 <= bound and d2 < lane_d2 and (d2 > done_d2 or (d2 == done_d2 and c > done_chunk)):
+                    lane_d2 = d2
+                    lane_chunk = c
+                c += width
+            next_d2 = block_min_float(lane_d2)
+            if next_d2 <= bound:
+                next_chunk = block_min_int(wp.where(lane_d2 == next_d2, lane_chunk, INDEX_MAX))
+                m = first_chunk + next_chunk
+                best, best_d2 = scan_chunk_block(
+                    chunk_points, chunk_point_local, chunk_begin[m], chunk_end[m], q, lane, width, best, best_d2
+                )
+                bound = wp.min(bound, best_d2)
+                done_d2 = next_d2
+                done_chunk = next_chunk
+            else:
+                searching = False
+    if lane == 0:
+        keypoints_world[e, j] = kp
+        store_nearest(e, j, n, best, best_d2, s, to_world, cloud_normals, slot_start, sigma_max, distance_scale,
+                      normals_first, surface, nearest_local)  # fmt: skip
+
+
 @wp.kernel
 def surface_from_candidates_kernel(
     candidate_d2: wp.array3d(dtype=wp.float32),

@@ -21,8 +21,16 @@ PAPER = dw.DexRepConfig.paper("reorient")
 AUTHORS = dw.DexRepConfig.authors(surface_layout="interleaved", normalize_distance=False)
 HASHGRID = dataclasses.replace(PAPER, nearest_search="hashgrid")
 CHUNKS = dataclasses.replace(PAPER, nearest_search="chunks")
-SEARCHES = ("scan", "chunks", "hashgrid")
-WORLD_SEARCHES = ("scan", "hashgrid")  # "chunks" needs rigid clouds
+SEARCHES = ("scan", "chunks", "chunks_block", "hashgrid")
+WORLD_SEARCHES = ("scan", "hashgrid")  # the chunked searches need rigid clouds
+
+
+@pytest.fixture(params=[1, 32], ids=["serial", "block32"])
+def block_threads(request, monkeypatch):
+    """Threads per block of the "chunks_block" search on Warp's CPU device: 1 (Warp's default there) or a real
+    32-thread block run as cooperative fibers (``wp.config.enable_cpu_blocks``), as on a GPU."""
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", request.param > 1)
+    return request.param
 
 
 def poison(ex: dw.DexRepExtractor):
@@ -103,11 +111,13 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
         (PAPER, "per_object"),
         (AUTHORS, "per_object"),
         (CHUNKS, "per_object"),
+        (dataclasses.replace(PAPER, nearest_search="chunks_block"), "per_object"),
         (HASHGRID, "per_object"),
         (HASHGRID, "grouped"),
         (dataclasses.replace(AUTHORS, nearest_search="hashgrid"), "grouped"),
     ],
-    ids=["paper", "authors", "paper-chunks", "paper-hashgrid", "paper-hashgrid-grouped", "authors-hashgrid-grouped"],
+    ids=["paper", "authors", "paper-chunks", "paper-chunks-block", "paper-hashgrid", "paper-hashgrid-grouped",
+         "authors-hashgrid-grouped"],  # fmt: skip
 )
 def test_random_scenes_match_reference(rng, cfg, grids):
     hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
@@ -409,6 +419,49 @@ def test_ties_across_the_cloud_pick_the_smallest_index(rng, search, splits):
     expect = cKDTree(f32(half)).query(f32(kps))[1]
     assert (near < 128).all(), f"a tie picked the mirror image: {near}"
     np.testing.assert_array_equal(near, expect)
+
+
+def test_chunks_block_matches_the_one_thread_scan_on_ties(rng, block_threads):
+    """The block search (serial, and with a real 32-thread block whose threads share each chunk) against the
+    one-thread scan on a cloud with every point twice (exact ties, the copies possibly in different chunks),
+    at random poses: the same indices and bytes, the first copy always winning, and the reference agrees."""
+    clouds = object_clouds(rng, PAPER, num_points=256)
+    slices = [slice(s, s + c) for s, c in zip(clouds.starts_host, clouds.counts_host)]
+    pts, nrm = clouds.points.numpy(), clouds.normals.numpy()
+    twice = lambda a: [np.repeat(a[k], 2, axis=0) for k in slices]  # noqa: E731
+    doubled = dw.ObjectClouds(twice(pts), twice(nrm), None, device=DEVICE)
+    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=1)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search="chunks_block"))
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS)
+    base.compute(*args)
+    poison(ex)
+    ex.compute(*args)
+    near = ex.nearest_index.numpy()
+    np.testing.assert_array_equal(near, base.nearest_index.numpy())
+    np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
+    np.testing.assert_array_equal(ex.keypoints.numpy(), base.keypoints.numpy())
+    assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
+    assert (near >= 0).any() and (near == -1).any(), "scene lacks a case"
+    check_against_reference(ex, doubled, obj, ids, bodies, context=f"chunks_block, {block_threads} threads")
+
+
+def test_chunks_block_mirror_ties_pick_the_smallest_index(rng, block_threads):
+    """As test_ties_across_the_cloud_pick_the_smallest_index, for the block search: the mirror images' chunks
+    are nearer boxes scanned first, and in a 32-thread block the tie is settled across threads."""
+    half = np.column_stack([rng.uniform(0.01, 0.05, 128), rng.uniform(-0.02, 0.02, (128, 2))])
+    cloud = np.concatenate([half, half * [-1.0, 1.0, 1.0]])
+    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search="chunks_block")
+    clouds = dw.ObjectClouds([cloud], [np.tile([0.0, 0.0, 1.0], (256, 1))], None, device=DEVICE)
+    kps = np.column_stack([np.zeros(16), rng.uniform(-0.03, 0.03, (16, 2))])
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1)
+    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    near = ex.nearest_index.numpy()[0]
+    f32 = lambda a: a.astype(np.float32).astype(np.float64)  # noqa: E731  (what the kernels see)
+    assert (near < 128).all(), f"a tie picked the mirror image: {near}"
+    np.testing.assert_array_equal(near, cKDTree(f32(half)).query(f32(kps))[1])
 
 
 def test_chunks_tile_each_cloud_with_boxes_that_hold_them(rng):

@@ -251,6 +251,7 @@ def main(argv=None):
         ("any_point", "scan"),
         ("near_center", "scan"),
         ("any_point", "chunks"),
+        ("any_point", "chunks_block"),
         ("any_point", "hashgrid"),
     ):
         cfg = dataclasses.replace(hand.config, occupancy_mode=mode, nearest_search=search)
@@ -291,10 +292,11 @@ def main(argv=None):
         print(f"{name:48s} median {med:9.4f} ms  min {min(ms_list):9.4f} ms  {note}")
         return med
 
-    # the nearest-point search variants: the scan and the chunked search with S threads per keypoint, hash grids
-    # of each cell width
+    # the nearest-point search variants: the scan and the chunked search with S threads per keypoint, the chunked
+    # search with a 32-thread block per keypoint, hash grids of each cell width
     variants = {f"scan_splits{k}": ("scan", None, "per_object", int(k)) for k in args.scan_splits.split(",")}
     variants |= {f"chunks_splits{k}": ("chunks", None, "per_object", int(k)) for k in args.chunk_splits.split(",")}
+    variants["chunks_block"] = ("chunks_block", None, "per_object", None)
     for grids in ("per_object", "grouped"):
         for cell in [float(c) for c in args.cell_sizes.split(",")]:
             variants[f"hashgrid_{grids}_cell{cell}"] = ("hashgrid", cell, grids, 8)
