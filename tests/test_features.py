@@ -116,8 +116,15 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
         (HASHGRID, "grouped"),
         (dataclasses.replace(AUTHORS, nearest_search="hashgrid"), "grouped"),
     ],
-    ids=["paper", "authors", "paper-chunks", "paper-chunks-block", "paper-hashgrid", "paper-hashgrid-grouped",
-         "authors-hashgrid-grouped"],  # fmt: skip
+    ids=[
+        "paper",
+        "authors",
+        "paper-chunks",
+        "paper-chunks-block",
+        "paper-hashgrid",
+        "paper-hashgrid-grouped",
+        "authors-hashgrid-grouped",
+    ],  # fmt: skip
 )
 def test_random_scenes_match_reference(rng, cfg, grids):
     hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
