@@ -15,6 +15,7 @@ from dexrep_warp.kernels import dexrep as K
 
 # threads per keypoint when scan_splits is None: the fastest of each search at 8192 envs on an H100 (issue 2)
 DEFAULT_SPLITS = {"scan": 8, "chunks": 2}
+OCCUPANCY_KERNELS = ("scatter", "block")
 
 
 def resolve_links(links: Sequence[str], body_names: Sequence[str], what: str) -> list[int]:
@@ -66,6 +67,8 @@ class DexRepExtractor:
         "chunks" search (each takes every scan_splits-th chunk); None picks the fastest measured at 8192 envs on an
         H100 (scan 8, chunks 2; docs/benchmarks.md). "chunks_block" always runs one 32-thread block per keypoint
         (one thread per block on Warp's CPU device unless ``wp.config.enable_cpu_blocks`` is set).
+    occupancy_kernel: "scatter" (zero the grids, then one thread per cloud point writes its voxel) or "block"
+        (one block per env builds its grid in shared memory and stores it whole); the same voxels either way.
     """
 
     def __init__(
@@ -75,6 +78,7 @@ class DexRepExtractor:
         clouds: ObjectClouds | WorldClouds,
         num_envs: int,
         scan_splits: int | None = None,
+        occupancy_kernel: str = "scatter",
     ):
         if not isinstance(clouds, (ObjectClouds, WorldClouds)):
             raise ValueError(
@@ -89,6 +93,8 @@ class DexRepExtractor:
             search = "chunks" if isinstance(clouds, ObjectClouds) else "scan"
         if scan_splits is None:
             scan_splits = DEFAULT_SPLITS.get(search, 1)
+        if occupancy_kernel not in OCCUPANCY_KERNELS:
+            raise ValueError(f"DexRepExtractor: occupancy_kernel={occupancy_kernel!r}; use one of {OCCUPANCY_KERNELS}")
         if not (isinstance(scan_splits, int) and scan_splits >= 1):
             raise ValueError(f"DexRepExtractor: scan_splits must be a positive int, got {scan_splits!r}")
         if search == "hashgrid" and clouds.grid_ids is None:
@@ -105,6 +111,7 @@ class DexRepExtractor:
         self.hand = hand
         self.config = hand.config
         self.nearest_search = search
+        self.occupancy_kernel = occupancy_kernel
         self.clouds = clouds
         self.device = clouds.device
         self.num_envs = num_envs
@@ -231,20 +238,20 @@ class DexRepExtractor:
         # both occupancy definitions scatter the cloud's points into the voxels (O(points) per env); rigid clouds
         # in chunk order, so that neighbouring threads write the same few voxels
         scatter_points = c.chunk_points if isinstance(c, ObjectClouds) else c.points
-        self.occupancy.zero_()
         anchor = [body_q, self.anchor_body, self.anchor_offset]
         wp.launch(K.cloud_to_anchor_kernel, dim=E, inputs=[cloud_to_world, *anchor], outputs=[self._cloud_to_anchor],
                   device=self.device)  # fmt: skip
-        wp.launch(
-            K.occupancy_kernel,
-            dim=(E, c.max_count),
-            inputs=[
-                scatter_points, c.slot_start, c.slot_count, env_slot, self._cloud_to_anchor, cfg.voxel_size,
-                1.0 / cfg.voxel_size, cfg.resolution, int(cfg.occupancy_mode == "near_center"),
-            ],
-            outputs=[self.occupancy],
-            device=self.device,
-        )  # fmt: skip
+        occupancy_inputs = [
+            scatter_points, c.slot_start, c.slot_count, env_slot, self._cloud_to_anchor, cfg.voxel_size,
+            1.0 / cfg.voxel_size, cfg.resolution, int(cfg.occupancy_mode == "near_center"),
+        ]  # fmt: skip
+        if self.occupancy_kernel == "block":
+            wp.launch_tiled(K.occupancy_block_kernel(cfg.num_voxels), dim=E, inputs=occupancy_inputs,
+                            outputs=[self.occupancy], block_dim=K.OCCUPANCY_BLOCK_DIM, device=self.device)  # fmt: skip
+        else:
+            self.occupancy.zero_()
+            wp.launch(K.occupancy_kernel, dim=(E, c.max_count), inputs=occupancy_inputs, outputs=[self.occupancy],
+                      device=self.device)  # fmt: skip
 
     def gather_local_geo(self, point_features) -> wp.array:
         """Fill and return local_geo (E, D n): each keypoint's nearest point's feature row, zeros if none.

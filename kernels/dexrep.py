@@ -16,6 +16,7 @@ Conventions shared by every kernel:
 * Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
 """
 
+import functools
 from typing import Any
 
 import warp as wp
@@ -510,12 +511,10 @@ def surface_kernel(
 
 
 @wp.func
-def mark_containing_voxel(
-    occupancy: wp.array2d(dtype=wp.float32), e: int, p: wp.vec3, inv_voxel_size: float, resolution: int
-):
-    """The paper's definition: the voxel that point p (anchor frame) falls in. Voxels are half-open, [lo, hi)
-    on each axis, so a point exactly on a face between two voxels belongs to the upper one, and a point on the
-    grid's upper outer face is outside."""
+def containing_voxel(p: wp.vec3, inv_voxel_size: float, resolution: int) -> int:
+    """The paper's definition: the voxel that point p (anchor frame) falls in, -1 outside the grid. Voxels are
+    half-open, [lo, hi) on each axis, so a point exactly on a face between two voxels belongs to the upper
+    one, and a point on the grid's upper outer face is outside."""
     g = p * inv_voxel_size + wp.vec3(0.5 * float(resolution))
     res = float(resolution)
     # NaN fails every comparison, so non-finite poses mark nothing
@@ -523,40 +522,39 @@ def mark_containing_voxel(
         ix = int(wp.floor(g[0]))
         iy = int(wp.floor(g[1]))
         iz = int(wp.floor(g[2]))
-        # every writer stores the same value, so the race is benign
-        occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0
+        return (ix * resolution + iy) * resolution + iz
+    return -1
 
 
 @wp.func
-def mark_near_centers(occupancy: wp.array2d(dtype=wp.float32), e: int, p: wp.vec3, voxel_size: float, resolution: int):
-    """The authors' code's definition: every voxel whose centre lies within voxel_size / 2 of p (a ball around
-    each centre; points in voxel corners are missed). The ball is inscribed in its voxel, so a point can only
-    be near the centre of its own voxel, or of a neighbour when it lies on their shared face -- per axis the
-    voxels floor(g) - 1 and floor(g), g being the point in voxel units."""
+def near_center_voxel(p: wp.vec3, voxel_size: float, resolution: int, k: int) -> int:
+    """The authors' code's definition, candidate k of 8: a voxel whose centre lies within voxel_size / 2 of p
+    (a ball around each centre; points in voxel corners are missed), -1 for none. The ball is inscribed in its
+    voxel, so a point can only be near the centre of its own voxel, or of a neighbour when it lies on their
+    shared face -- per axis the voxels floor(g) - 1 and floor(g), g being the point in voxel units; bit b of k
+    picks the lower of the two on axis b."""
     half = 0.5 * float(resolution)
     g = p / voxel_size + wp.vec3(half)
     res = float(resolution)
     # NaN fails every comparison, so non-finite poses mark nothing
     if not (g[0] >= -1.0 and g[0] <= res + 1.0 and g[1] >= -1.0 and g[1] <= res + 1.0):
-        return
+        return -1
     if not (g[2] >= -1.0 and g[2] <= res + 1.0):
-        return
-    reach_sq = 0.25 * voxel_size * voxel_size
-    fx = int(wp.floor(g[0]))
-    fy = int(wp.floor(g[1]))
-    fz = int(wp.floor(g[2]))
-    for ix in range(fx - 1, fx + 1):
-        for iy in range(fy - 1, fy + 1):
-            for iz in range(fz - 1, fz + 1):
-                inside = ix >= 0 and ix < resolution and iy >= 0 and iy < resolution and iz >= 0
-                if inside and iz < resolution:
-                    c = wp.vec3(
-                        (float(ix) + 0.5 - half) * voxel_size,
-                        (float(iy) + 0.5 - half) * voxel_size,
-                        (float(iz) + 0.5 - half) * voxel_size,
-                    )
-                    if wp.length_sq(p - c) <= reach_sq:
-                        occupancy[e, (ix * resolution + iy) * resolution + iz] = 1.0  # benign race, as above
+        return -1
+    ix = int(wp.floor(g[0])) - (k & 1)
+    iy = int(wp.floor(g[1])) - ((k >> 1) & 1)
+    iz = int(wp.floor(g[2])) - ((k >> 2) & 1)
+    inside = ix >= 0 and ix < resolution and iy >= 0 and iy < resolution and iz >= 0
+    if not (inside and iz < resolution):
+        return -1
+    c = wp.vec3(
+        (float(ix) + 0.5 - half) * voxel_size,
+        (float(iy) + 0.5 - half) * voxel_size,
+        (float(iz) + 0.5 - half) * voxel_size,
+    )
+    if wp.length_sq(p - c) <= 0.25 * voxel_size * voxel_size:
+        return (ix * resolution + iy) * resolution + iz
+    return -1
 
 
 @wp.kernel
@@ -588,7 +586,7 @@ def occupancy_kernel(
     occupancy: wp.array2d(dtype=wp.float32),
 ):
     """One thread per (env, cloud point): scatter the point into the voxels of the anchor frame, by the paper's
-    definition (``near_center == 0``, :func:`mark_containing_voxel`) or the authors' (:func:`mark_near_centers`).
+    definition (``near_center == 0``, :func:`containing_voxel`) or the authors' (:func:`near_center_voxel`).
 
     Scattering points costs O(points) per env, where asking every voxel for a neighbour would cost
     O(voxels x candidates); ``occupancy`` must be zeroed first. Flattened x-major: voxel (i, j, k) is column
@@ -599,10 +597,71 @@ def occupancy_kernel(
     if i >= slot_count[s]:
         return
     p = wp.transform_point(cloud_to_anchor[e], cloud_points[slot_start[s] + i])
+    # every writer stores the same value, so the races are benign
     if near_center == 0:
-        mark_containing_voxel(occupancy, e, p, inv_voxel_size, resolution)
+        v = containing_voxel(p, inv_voxel_size, resolution)
+        if v >= 0:
+            occupancy[e, v] = 1.0
     else:
-        mark_near_centers(occupancy, e, p, voxel_size, resolution)
+        for k in range(8):
+            v = near_center_voxel(p, voxel_size, resolution, k)
+            if v >= 0:
+                occupancy[e, v] = 1.0
+
+
+# Threads per env of the block occupancy kernel.
+OCCUPANCY_BLOCK_DIM = 256
+
+
+@functools.cache
+def occupancy_block_kernel(num_voxels: int):
+    """The occupancy kernel for grids of ``num_voxels`` voxels (a tile's size is a compile-time constant, so
+    one kernel per grid size).
+
+    One block per env (``wp.launch_tiled``, OCCUPANCY_BLOCK_DIM threads): the env's grid lives in shared
+    memory, zeroed there; the threads scatter the cloud's points into it (a point outside the grid marks an
+    extra sink voxel, since every thread must take part in each element write) and the block writes the grid
+    out in one coalesced store -- no separate zeroing pass, and no scattered global stores.
+    """
+    tile_voxels = num_voxels + 1  # the last one is the sink; the bounds-checked store leaves it out
+
+    def occupancy_block(
+        cloud_points: wp.array(dtype=wp.vec3),
+        slot_start: wp.array(dtype=wp.int32),
+        slot_count: wp.array(dtype=wp.int32),
+        env_slot: wp.array(dtype=wp.int32),
+        cloud_to_anchor: wp.array(dtype=wp.transform),
+        voxel_size: float,
+        inv_voxel_size: float,
+        resolution: int,
+        near_center: int,
+        occupancy: wp.array2d(dtype=wp.float32),
+    ):
+        e, lane = wp.tid()
+        width = wp.block_dim()
+        s = env_slot[e]
+        start = slot_start[s]
+        count = slot_count[s]
+        to_anchor = cloud_to_anchor[e]
+        grid = wp.tile_zeros(shape=(1, tile_voxels), dtype=wp.float32, storage="shared")
+        base = int(0)
+        while base < count:  # the same trip count in every thread
+            i = base + lane
+            p = wp.vec3(FLOAT_MAX)  # outside the grid
+            if i < count:
+                p = wp.transform_point(to_anchor, cloud_points[start + i])
+            if near_center == 0:
+                v = containing_voxel(p, inv_voxel_size, resolution)
+                grid[0, wp.where(v >= 0, v, tile_voxels - 1)] = 1.0
+            else:
+                for k in range(8):
+                    v = near_center_voxel(p, voxel_size, resolution, k)
+                    grid[0, wp.where(v >= 0, v, tile_voxels - 1)] = 1.0
+            base += width
+        wp.tile_store(occupancy, grid, offset=(e, 0))
+
+    occupancy_block.__name__ = f"occupancy_block_{num_voxels}"
+    return wp.kernel(occupancy_block, module="unique")
 
 
 @wp.kernel

@@ -35,13 +35,15 @@ def test_bench_dexrep_checks_and_times_every_stage(tmp_path):
     # Warp agrees with the torch reference on the same inputs (the benchmark's own check; torch.cdist's
     # matrix-product formula is good to ~1e-5 m in float32, so 1e-3 of sigma_max = 0.1 mm; the exact checks
     # against scipy's cKDTree are in test_features.py); main() itself exits non-zero when its checks fail
-    for mode in ("any_point", "near_center", "any_point_chunks", "any_point_chunks_block", "any_point_hashgrid"):
+    for mode in ("any_point", "near_center", "any_point_chunks", "any_point_chunks_block_occupancy_block",
+                 "near_center_chunks_block_occupancy_block", "any_point_hashgrid"):  # fmt: skip
         assert r[f"check_{mode}_max_distance_error"]["value"] < 1e-3
         assert r[f"check_{mode}_occupancy_voxels_differing"]["value"] == 0
         assert r[f"check_{mode}_same_nearest_index"]["value"] > 0.999
     assert r["best_search"]["variant"] in {n.removeprefix("warp_all_features_") for n in r}
     for name in ("warp_all_features_scan_splits1", "warp_all_features_scan_splits8", "warp_all_features_chunks_splits1",
                  "warp_all_features_chunks_splits2", "warp_all_features_chunks_block",
+                 "warp_all_features_chunks_block_occupancy_block",
                  "warp_all_features_hashgrid_per_object_cell0.01",
                  "warp_all_features_hashgrid_grouped_cell0.02", "torch_reference[near_center]"):  # fmt: skip
         assert r[name]["value"] > 0 and r[name]["unit"] == "ms"

@@ -106,30 +106,32 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
 
 
 @pytest.mark.parametrize(
-    "cfg, grids",
+    "cfg, grids, occupancy",
     [
-        (PAPER, "per_object"),
-        (AUTHORS, "per_object"),
-        (CHUNKS, "per_object"),
-        (dataclasses.replace(PAPER, nearest_search="chunks_block"), "per_object"),
-        (HASHGRID, "per_object"),
-        (HASHGRID, "grouped"),
-        (dataclasses.replace(AUTHORS, nearest_search="hashgrid"), "grouped"),
+        (PAPER, "per_object", "scatter"),
+        (AUTHORS, "per_object", "scatter"),
+        (CHUNKS, "per_object", "scatter"),
+        (dataclasses.replace(PAPER, nearest_search="chunks_block"), "per_object", "block"),
+        (dataclasses.replace(AUTHORS, nearest_search="chunks_block"), "per_object", "block"),
+        (HASHGRID, "per_object", "scatter"),
+        (HASHGRID, "grouped", "scatter"),
+        (dataclasses.replace(AUTHORS, nearest_search="hashgrid"), "grouped", "scatter"),
     ],
     ids=[
         "paper",
         "authors",
         "paper-chunks",
-        "paper-chunks-block",
+        "paper-chunks-block-occupancy-block",
+        "authors-chunks-block-occupancy-block",
         "paper-hashgrid",
         "paper-hashgrid-grouped",
         "authors-hashgrid-grouped",
     ],  # fmt: skip
 )
-def test_random_scenes_match_reference(rng, cfg, grids):
+def test_random_scenes_match_reference(rng, cfg, grids, occupancy):
     hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
     clouds = object_clouds(rng, cfg, grids=grids)
-    ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, NUM_ENVS)
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, NUM_ENVS, occupancy_kernel=occupancy)
     obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
     features = rng.normal(size=(clouds.num_points, 64)).astype(np.float32)
     # two rounds on the same extractor: outputs must be fully rewritten each call
@@ -259,14 +261,15 @@ def _single_body_hand(cfg, keypoints):
     return dw.HandSpec("probe", tuple(dw.Keypoint("probe", tuple(k)) for k in keypoints), dw.Keypoint("probe"), cfg)
 
 
+@pytest.mark.parametrize("occupancy", features_module.OCCUPANCY_KERNELS)
 @pytest.mark.parametrize("search", SEARCHES)
-def test_one_point_cloud_exact_distances(search):
+def test_one_point_cloud_exact_distances(search, occupancy):
     cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search=search)
     point = np.array([[0.013, -0.017, 0.034]])
     clouds = dw.ObjectClouds([point], [np.array([[0.0, 0.0, 2.0]])], cfg.hash_cell_size, device=DEVICE)
     # keypoints at distances 0 (on the point), 0.05, just inside and just outside sigma_max
     offsets = point + np.array([[0, 0, 0], [0.05, 0, 0], [0, 0.0999, 0], [0, 0, -0.1001]])
-    ex = dw.DexRepExtractor(_single_body_hand(cfg, offsets), ["probe"], clouds, 1)
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, offsets), ["probe"], clouds, 1, occupancy_kernel=occupancy)
     identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
     ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
     dist = ex.surface.numpy()[0, 12:]
@@ -277,8 +280,9 @@ def test_one_point_cloud_exact_distances(search):
     assert occ.sum() == 1 and occ[6, 3, 8] == 1  # floor(p / l_v + 5) = floor(6.3, 3.3, 8.4)
 
 
+@pytest.mark.parametrize("occupancy", features_module.OCCUPANCY_KERNELS)
 @pytest.mark.parametrize("search", SEARCHES)
-def test_points_and_keypoints_on_cell_and_voxel_faces(search):
+def test_points_and_keypoints_on_cell_and_voxel_faces(search, occupancy):
     """Dyadic sizes make every coordinate exact in float32, so faces are hit exactly."""
     lv = 2.0**-6  # 0.015625 m voxels, also the hash-grid cell
     cfg = dw.DexRepConfig(sigma_max=0.125, voxel_size=lv, normalize_distance=False, nearest_search=search)
@@ -288,7 +292,7 @@ def test_points_and_keypoints_on_cell_and_voxel_faces(search):
     clouds = dw.ObjectClouds([grid], [normals], cfg.hash_cell_size, device=DEVICE)
     # keypoints on cell faces/corners (distance 0 to a point) and halfway between points (distance lv/2)
     kps = np.array([[0, 0, 0], [lv, -2 * lv, 3 * lv], [0.5 * lv, 0, 0], [0.5 * lv, 0.5 * lv, 0.5 * lv]])
-    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1)
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1, occupancy_kernel=occupancy)
     identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
     ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
     n = len(kps)
@@ -301,7 +305,7 @@ def test_points_and_keypoints_on_cell_and_voxel_faces(search):
     for face, slab in ((-5 * lv, 0), (5 * lv, None)):
         pts = grid[grid[:, 0] == face]
         one = dw.ObjectClouds([pts], [normals[: len(pts)]], cfg.hash_cell_size, device=DEVICE)
-        ex_face = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], one, 1)
+        ex_face = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], one, 1, occupancy_kernel=occupancy)
         ex_face.compute(
             to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32)
         )
@@ -311,14 +315,14 @@ def test_points_and_keypoints_on_cell_and_voxel_faces(search):
         np.testing.assert_array_equal(ex_face.occupancy.numpy()[0].reshape(10, 10, 10), expect, err_msg=f"face {face}")
     # the authors' centre test misses all of them: corners are sqrt(3)/2 l_v from the centre
     authors = dataclasses.replace(cfg, occupancy_mode="near_center")
-    ex2 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], clouds, 1)
+    ex2 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], clouds, 1, occupancy_kernel=occupancy)
     ex2.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
     np.testing.assert_array_equal(ex2.occupancy.numpy(), 0.0)
     # ... while a point on the centre of a face shared by two voxels is exactly l_v / 2 from both centres:
     # both are marked (voxel (4, 2, 7) and (5, 2, 7): x = 0 is the face between i = 4 and 5)
     face_centre = np.array([[0.0, (2.5 - 5) * lv, (7.5 - 5) * lv]])
     one = dw.ObjectClouds([face_centre], [normals[:1]], cfg.hash_cell_size, device=DEVICE)
-    ex3 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], one, 1)
+    ex3 = dw.DexRepExtractor(_single_body_hand(authors, kps), ["probe"], one, 1, occupancy_kernel=occupancy)
     ex3.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
     expect = np.zeros((10, 10, 10))
     expect[4, 2, 7] = expect[5, 2, 7] = 1.0
@@ -431,7 +435,8 @@ def test_ties_across_the_cloud_pick_the_smallest_index(rng, search, splits):
 def test_chunks_block_matches_the_one_thread_scan_on_ties(rng, block_threads):
     """The block search (serial, and with a real 32-thread block whose threads share each chunk) against the
     one-thread scan on a cloud with every point twice (exact ties, the copies possibly in different chunks),
-    at random poses: the same indices and bytes, the first copy always winning, and the reference agrees."""
+    at random poses: the same indices and bytes, the first copy always winning, and the reference agrees. The
+    block occupancy kernel (serial, or 256 threads sharing one grid) against the scatter one, too."""
     clouds = object_clouds(rng, PAPER, num_points=256)
     slices = [slice(s, s + c) for s, c in zip(clouds.starts_host, clouds.counts_host)]
     pts, nrm = clouds.points.numpy(), clouds.normals.numpy()
@@ -441,7 +446,7 @@ def test_chunks_block_matches_the_one_thread_scan_on_ties(rng, block_threads):
     args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
     base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=1)
     hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search="chunks_block"))
-    ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS)
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS, occupancy_kernel="block")
     base.compute(*args)
     poison(ex)
     ex.compute(*args)
@@ -449,6 +454,7 @@ def test_chunks_block_matches_the_one_thread_scan_on_ties(rng, block_threads):
     np.testing.assert_array_equal(near, base.nearest_index.numpy())
     np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
     np.testing.assert_array_equal(ex.keypoints.numpy(), base.keypoints.numpy())
+    np.testing.assert_array_equal(ex.occupancy.numpy(), base.occupancy.numpy())  # the block occupancy kernel
     assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
     assert (near >= 0).any() and (near == -1).any(), "scene lacks a case"
     check_against_reference(ex, doubled, obj, ids, bodies, context=f"chunks_block, {block_threads} threads")

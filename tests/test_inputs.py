@@ -59,12 +59,17 @@ def test_hashgrid_search_needs_clouds_with_a_grid():
     one_line(e)
     with pytest.raises(ValueError, match="scan_splits must be a positive int"):
         dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 2, scan_splits=0)
+    with pytest.raises(ValueError, match="occupancy_kernel='tiles'; use one of \\('scatter', 'block'\\)") as e:
+        dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 2, occupancy_kernel="tiles")
+    one_line(e)
 
 
-def test_chunks_search_needs_rigid_clouds():
+@pytest.mark.parametrize("search", ["chunks", "chunks_block"])
+def test_chunks_search_needs_rigid_clouds(search):
     world = dw.WorldClouds(2, 16, None, device=DEVICE)
-    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(CFG, nearest_search="chunks"))
-    with pytest.raises(ValueError, match="nearest_search='chunks' needs ObjectClouds.*use nearest_search='scan'") as e:
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(CFG, nearest_search=search))
+    match = f"nearest_search='{search}' needs ObjectClouds.*use nearest_search='scan'"
+    with pytest.raises(ValueError, match=match) as e:
         dw.DexRepExtractor(hand, BODY_NAMES, world, 2)
     one_line(e)
 

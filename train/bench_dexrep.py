@@ -247,18 +247,20 @@ def main(argv=None):
     # sigma_max); nearest indices may differ at ties and voxels at points on faces (float rounding).
     t_ref = None
     failures = []
-    for mode, search in (
-        ("any_point", "scan"),
-        ("near_center", "scan"),
-        ("any_point", "chunks"),
-        ("any_point", "chunks_block"),
-        ("any_point", "hashgrid"),
+    for mode, search, occupancy in (
+        ("any_point", "scan", "scatter"),
+        ("near_center", "scan", "scatter"),
+        ("any_point", "chunks", "scatter"),
+        ("any_point", "chunks_block", "block"),
+        ("near_center", "chunks_block", "block"),
+        ("any_point", "hashgrid", "scatter"),
     ):
         cfg = dataclasses.replace(hand.config, occupancy_mode=mode, nearest_search=search)
         h = dataclasses.replace(hand, config=cfg)
         clouds = dw.ObjectClouds(points, normals, cfg.hash_cell_size, device=dev)
-        ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E)
+        ex = dw.DexRepExtractor(h, SHADOW_BODIES, clouds, E, occupancy_kernel=occupancy)
         label = mode if search == "scan" else f"{mode}_{search}"
+        label += "_occupancy_block" if occupancy == "block" else ""
         ex.compute(body_q, obj, ids)
         ex.gather_local_geo(features)
         wp.synchronize()
@@ -293,19 +295,23 @@ def main(argv=None):
         return med
 
     # the nearest-point search variants: the scan and the chunked search with S threads per keypoint, the chunked
-    # search with a 32-thread block per keypoint, hash grids of each cell width
-    variants = {f"scan_splits{k}": ("scan", None, "per_object", int(k)) for k in args.scan_splits.split(",")}
-    variants |= {f"chunks_splits{k}": ("chunks", None, "per_object", int(k)) for k in args.chunk_splits.split(",")}
-    variants["chunks_block"] = ("chunks_block", None, "per_object", None)
+    # search with a 32-thread block per keypoint (with either occupancy kernel), hash grids of each cell width
+    variants = {f"scan_splits{k}": ("scan", None, "per_object", int(k), "scatter") for k in args.scan_splits.split(",")}
+    variants |= {
+        f"chunks_splits{k}": ("chunks", None, "per_object", int(k), "scatter") for k in args.chunk_splits.split(",")
+    }
+    variants["chunks_block"] = ("chunks_block", None, "per_object", None, "scatter")
+    variants["chunks_block_occupancy_block"] = ("chunks_block", None, "per_object", None, "block")
     for grids in ("per_object", "grouped"):
         for cell in [float(c) for c in args.cell_sizes.split(",")]:
-            variants[f"hashgrid_{grids}_cell{cell}"] = ("hashgrid", cell, grids, 8)
+            variants[f"hashgrid_{grids}_cell{cell}"] = ("hashgrid", cell, grids, 8, "scatter")
 
     def build(variant, **cfg_changes):
-        search, cell, grids, splits = variants[variant]
+        search, cell, grids, splits, occupancy = variants[variant]
         cfg = dataclasses.replace(hand.config, nearest_search=search, cell_size=cell, **cfg_changes)
         clouds = dw.ObjectClouds(points, normals, cell, device=dev, grids=grids)
-        return dw.DexRepExtractor(dataclasses.replace(hand, config=cfg), SHADOW_BODIES, clouds, E, scan_splits=splits)
+        hand_v = dataclasses.replace(hand, config=cfg)
+        return dw.DexRepExtractor(hand_v, SHADOW_BODIES, clouds, E, scan_splits=splits, occupancy_kernel=occupancy)
 
     results = {}
     for variant in variants:
@@ -361,7 +367,7 @@ def main(argv=None):
     cloud_w = (quat_rotate(obj[:, None, 3:], t_ref.cloud[ids]) + obj[:, None, :3]).contiguous()
     normal_w = quat_rotate(obj[:, None, 3:], t_ref.normals[ids]).contiguous()
     for variant in (best_scan, best_hashgrid):  # world-frame clouds have no chunks
-        search, cell, _, splits = variants[variant]
+        search, cell, _, splits, _ = variants[variant]
         world = dw.WorldClouds(E, P, cell, device=dev)
         cfg = dataclasses.replace(hand.config, nearest_search=search, cell_size=cell)
         ex_w = dw.DexRepExtractor(dataclasses.replace(hand, config=cfg), SHADOW_BODIES, world, E, scan_splits=splits)
