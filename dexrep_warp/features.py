@@ -239,19 +239,18 @@ class DexRepExtractor:
         # in chunk order, so that neighbouring threads write the same few voxels
         scatter_points = c.chunk_points if isinstance(c, ObjectClouds) else c.points
         anchor = [body_q, self.anchor_body, self.anchor_offset]
-        wp.launch(K.cloud_to_anchor_kernel, dim=E, inputs=[cloud_to_world, *anchor], outputs=[self._cloud_to_anchor],
-                  device=self.device)  # fmt: skip
-        occupancy_inputs = [
-            scatter_points, c.slot_start, c.slot_count, env_slot, self._cloud_to_anchor, cfg.voxel_size,
-            1.0 / cfg.voxel_size, cfg.resolution, int(cfg.occupancy_mode == "near_center"),
-        ]  # fmt: skip
+        voxels = [cfg.voxel_size, 1.0 / cfg.voxel_size, cfg.resolution, int(cfg.occupancy_mode == "near_center")]
+        cloud = [scatter_points, c.slot_start, c.slot_count, env_slot]
         if self.occupancy_kernel == "block":
-            wp.launch_tiled(K.occupancy_block_kernel(cfg.num_voxels), dim=E, inputs=occupancy_inputs,
-                            outputs=[self.occupancy], block_dim=K.OCCUPANCY_BLOCK_DIM, device=self.device)  # fmt: skip
+            kernel = K.occupancy_block_kernel(cfg.num_voxels)
+            wp.launch_tiled(kernel, dim=E, inputs=cloud + [cloud_to_world, *anchor] + voxels, outputs=[self.occupancy],
+                            block_dim=K.OCCUPANCY_BLOCK_DIM, device=self.device)  # fmt: skip
         else:
             self.occupancy.zero_()
-            wp.launch(K.occupancy_kernel, dim=(E, c.max_count), inputs=occupancy_inputs, outputs=[self.occupancy],
-                      device=self.device)  # fmt: skip
+            wp.launch(K.cloud_to_anchor_kernel, dim=E, inputs=[cloud_to_world, *anchor],
+                      outputs=[self._cloud_to_anchor], device=self.device)  # fmt: skip
+            wp.launch(K.occupancy_kernel, dim=(E, c.max_count), inputs=cloud + [self._cloud_to_anchor] + voxels,
+                      outputs=[self.occupancy], device=self.device)  # fmt: skip
 
     def gather_local_geo(self, point_features) -> wp.array:
         """Fill and return local_geo (E, D n): each keypoint's nearest point's feature row, zeros if none.

@@ -621,7 +621,8 @@ def occupancy_block_kernel(num_voxels: int):
     One block per env (``wp.launch_tiled``, OCCUPANCY_BLOCK_DIM threads): the env's grid lives in shared
     memory, zeroed there; the threads scatter the cloud's points into it (a point outside the grid marks an
     extra sink voxel, since every thread must take part in each element write) and the block writes the grid
-    out in one coalesced store -- no separate zeroing pass, and no scattered global stores.
+    out in one coalesced store -- no separate zeroing pass, no scattered global stores, and no
+    ``cloud_to_anchor_kernel`` (each thread computes the transform).
     """
     tile_voxels = num_voxels + 1  # the last one is the sink; the bounds-checked store leaves it out
 
@@ -630,7 +631,10 @@ def occupancy_block_kernel(num_voxels: int):
         slot_start: wp.array(dtype=wp.int32),
         slot_count: wp.array(dtype=wp.int32),
         env_slot: wp.array(dtype=wp.int32),
-        cloud_to_anchor: wp.array(dtype=wp.transform),
+        cloud_to_world: wp.array(dtype=wp.transform),
+        body_q: wp.array2d(dtype=wp.transform),
+        anchor_body: int,
+        anchor_offset: wp.transform,
         voxel_size: float,
         inv_voxel_size: float,
         resolution: int,
@@ -642,7 +646,8 @@ def occupancy_block_kernel(num_voxels: int):
         s = env_slot[e]
         start = slot_start[s]
         count = slot_count[s]
-        to_anchor = cloud_to_anchor[e]
+        # the cloud-to-anchor transform, once per thread (cheap; saves cloud_to_anchor_kernel's launch)
+        to_anchor = wp.transform_inverse(body_q[e, anchor_body] * anchor_offset) * cloud_to_world[e]
         grid = wp.tile_zeros(shape=(1, tile_voxels), dtype=wp.float32, storage="shared")
         base = int(0)
         while base < count:  # the same trip count in every thread
