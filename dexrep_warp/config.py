@@ -30,8 +30,8 @@ class DexRepConfig:
         ObjectClouds only), "chunks_block" (the same chunks searched nearest box first by one 32-thread block
         per keypoint, each thread one point of a chunk; ObjectClouds only), "hashgrid" (``wp.HashGrid``
         queries with a radius growing up to sigma_max) or
-        "auto" (default): the fastest measured on an H100 for the clouds given, "chunks" for ObjectClouds and
-        "scan" for WorldClouds (docs/benchmarks.md, issue 2).
+        "auto" (default): the fastest measured on an H100 for the clouds given, "chunks_block" for ObjectClouds
+        and "scan" for WorldClouds (docs/benchmarks.md, issue 2).
     cell_size: Hash-grid cell width for "hashgrid"; None picks voxel_size.
     first_search_radius: First radius of the hash-grid search (it doubles up to sigma_max); None picks
         the cell size.

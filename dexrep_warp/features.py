@@ -15,7 +15,7 @@ from dexrep_warp.kernels import dexrep as K
 
 # threads per keypoint when scan_splits is None: the fastest of each search at 8192 envs on an H100 (issue 2)
 DEFAULT_SPLITS = {"scan": 8, "chunks": 2}
-OCCUPANCY_KERNELS = ("scatter", "block")
+OCCUPANCY_KERNELS = ("auto", "scatter", "block")
 
 
 def resolve_links(links: Sequence[str], body_names: Sequence[str], what: str) -> list[int]:
@@ -67,8 +67,10 @@ class DexRepExtractor:
         "chunks" search (each takes every scan_splits-th chunk); None picks the fastest measured at 8192 envs on an
         H100 (scan 8, chunks 2; docs/benchmarks.md). "chunks_block" always runs one 32-thread block per keypoint
         (one thread per block on Warp's CPU device unless ``wp.config.enable_cpu_blocks`` is set).
-    occupancy_kernel: "scatter" (zero the grids, then one thread per cloud point writes its voxel) or "block"
-        (one block per env builds its grid in shared memory and stores it whole); the same voxels either way.
+    occupancy_kernel: "scatter" (zero the grids, then one thread per cloud point writes its voxel), "block"
+        (one block per env builds its grid in shared memory and stores it whole; the same voxels) or "auto"
+        (default): the faster on an H100, "block" for the paper's occupancy and "scatter" for the authors' (whose
+        up to 8 voxels per point cost the block kernel 8 barriers per round). The attribute holds the one in use.
     """
 
     def __init__(
@@ -78,7 +80,7 @@ class DexRepExtractor:
         clouds: ObjectClouds | WorldClouds,
         num_envs: int,
         scan_splits: int | None = None,
-        occupancy_kernel: str = "scatter",
+        occupancy_kernel: str = "auto",
     ):
         if not isinstance(clouds, (ObjectClouds, WorldClouds)):
             raise ValueError(
@@ -90,7 +92,7 @@ class DexRepExtractor:
             raise ValueError(f"DexRepExtractor: hand {hand.name!r} has no keypoints")
         search = hand.config.nearest_search
         if search == "auto":
-            search = "chunks" if isinstance(clouds, ObjectClouds) else "scan"
+            search = "chunks_block" if isinstance(clouds, ObjectClouds) else "scan"
         if scan_splits is None:
             scan_splits = DEFAULT_SPLITS.get(search, 1)
         if occupancy_kernel not in OCCUPANCY_KERNELS:
@@ -111,6 +113,8 @@ class DexRepExtractor:
         self.hand = hand
         self.config = hand.config
         self.nearest_search = search
+        if occupancy_kernel == "auto":  # the faster of the two for each definition on an H100 (docs/benchmarks.md)
+            occupancy_kernel = "block" if hand.config.occupancy_mode == "any_point" else "scatter"
         self.occupancy_kernel = occupancy_kernel
         self.clouds = clouds
         self.device = clouds.device

@@ -190,20 +190,23 @@ def test_local_geo_gather_in_every_layout(rng, layout, monkeypatch):
     check_against_reference(ex, clouds, obj, ids, bodies, features.cpu().numpy(), context=layout)
 
 
-def test_auto_search_takes_chunks_for_rigid_clouds_and_scan_for_world_clouds(rng):
-    """The default search is the fastest measured for the clouds given, with its measured thread count; an
-    explicit scan_splits still wins."""
+def test_auto_search_and_occupancy_kernel_take_the_fastest_measured(rng):
+    """The default search is the fastest measured for the clouds given (the scan with its measured thread count;
+    an explicit scan_splits still wins), and the default occupancy kernel the fastest for each definition."""
     assert PAPER.nearest_search == "auto"
     clouds = object_clouds(rng, PAPER, num_points=64)
     world = dw.WorldClouds(NUM_ENVS, 64, None, device=DEVICE)
     rigid = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS)
     per_step = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, world, NUM_ENVS)
-    assert (rigid.nearest_search, rigid._candidate_d2.shape[2]) == ("chunks", features_module.DEFAULT_SPLITS["chunks"])
+    assert (rigid.nearest_search, rigid.occupancy_kernel) == ("chunks_block", "block")
     assert (per_step.nearest_search, per_step._candidate_d2.shape[2]) == (
         "scan",
         features_module.DEFAULT_SPLITS["scan"],
     )
-    assert dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS, scan_splits=3)._candidate_d2.shape[2] == 3
+    scan = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search="scan"))
+    assert dw.DexRepExtractor(scan, BODY_NAMES, clouds, NUM_ENVS, scan_splits=3)._candidate_d2.shape[2] == 3
+    authors = dataclasses.replace(dw.SHADOW_HAND, config=AUTHORS)
+    assert dw.DexRepExtractor(authors, BODY_NAMES, clouds, NUM_ENVS).occupancy_kernel == "scatter"
 
 
 @pytest.mark.parametrize("search", WORLD_SEARCHES)

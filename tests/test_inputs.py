@@ -59,7 +59,7 @@ def test_hashgrid_search_needs_clouds_with_a_grid():
     one_line(e)
     with pytest.raises(ValueError, match="scan_splits must be a positive int"):
         dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 2, scan_splits=0)
-    with pytest.raises(ValueError, match="occupancy_kernel='tiles'; use one of \\('scatter', 'block'\\)") as e:
+    with pytest.raises(ValueError, match="occupancy_kernel='tiles'; use one of \\('auto', 'scatter', 'block'\\)") as e:
         dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 2, occupancy_kernel="tiles")
     one_line(e)
 

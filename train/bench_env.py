@@ -263,10 +263,10 @@ def main(argv=None):
             env.step(actions)
 
         stage("env", env_step)
-        # the same step with the other exact nearest-point search of the rigid clouds (same features, other kernel)
+        # the same step with the plain scan instead of the default search (same features, other kernel)
         default_dexrep = env.dexrep
         hand = default_dexrep.hand
-        other = "chunks" if default_dexrep.nearest_search != "chunks" else "scan"
+        other = "scan" if default_dexrep.nearest_search != "scan" else "chunks_block"
         other_hand = dataclasses.replace(hand, config=dataclasses.replace(hand.config, nearest_search=other))
         env.dexrep = dw.DexRepExtractor(other_hand, sc.hand_body_names + ["object"], env.clouds, E)
         stage(f"env[{other} search]", env_step)
