@@ -306,8 +306,9 @@ def main(argv=None):
         for cell in [float(c) for c in args.cell_sizes.split(",")]:
             variants[f"hashgrid_{grids}_cell{cell}"] = ("hashgrid", cell, grids, 8, "scatter")
 
-    def build(variant, **cfg_changes):
-        search, cell, grids, splits, occupancy = variants[variant]
+    def build(variant, occupancy=None, **cfg_changes):
+        search, cell, grids, splits, variant_occupancy = variants[variant]
+        occupancy = occupancy or variant_occupancy
         cfg = dataclasses.replace(hand.config, nearest_search=search, cell_size=cell, **cfg_changes)
         clouds = dw.ObjectClouds(points, normals, cell, device=dev, grids=grids)
         hand_v = dataclasses.replace(hand, config=cfg)
@@ -338,12 +339,13 @@ def main(argv=None):
     print(f"fastest: {best}; fastest scan: {best_scan}; fastest hash grid: {best_hashgrid}")
     record("best_search", results[best], "ms", variant=best)
 
-    # per stage with the best variant (eager launches on torch's stream)
+    # per stage with the best variant's search and the default occupancy kernel of each definition (eager launches
+    # on torch's stream)
     stage_ctx = wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(dev))) if on_gpu else None
     if stage_ctx:
         stage_ctx.__enter__()
     for mode in ("any_point", "near_center"):
-        ex = build(best, occupancy_mode=mode)
+        ex = build(best, occupancy="auto", occupancy_mode=mode)
         ex.compute(body_q, obj, ids)
         ex.gather_local_geo(features)
         add_row(f"warp_compute_surface+occupancy[{mode}]", timer(lambda ex=ex: ex.compute(body_q, obj, ids), args.reps))
