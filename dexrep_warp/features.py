@@ -192,42 +192,35 @@ class DexRepExtractor:
         E, n = self.num_envs, self.num_keypoints
         distance_scale = 1.0 / cfg.sigma_max if cfg.normalize_distance else 1.0
         normals_first = int(cfg.surface_layout == "normals_first")
+        keypoints = [env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset]
+        if self.nearest_search in ("chunks", "chunks_block"):
+            chunks = [c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower, c.chunk_upper,
+                      c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper]  # fmt: skip
         if self.nearest_search == "chunks_block":
             wp.launch_tiled(
                 K.nearest_chunks_block_kernel,
                 dim=(E, n),
-                inputs=[
-                    c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower, c.chunk_upper,
-                    c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper, c.normals, c.slot_start,
-                    env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
-                    cfg.sigma_max, distance_scale, normals_first,
-                ],
+                inputs=chunks + [c.normals, c.slot_start] + keypoints + [cfg.sigma_max, distance_scale, normals_first],
                 outputs=[self.surface, self.nearest_index, self.keypoints],
                 block_dim=K.CHUNK_BLOCK_DIM,
                 device=self.device,
-            )  # fmt: skip
+            )
         elif self.nearest_search == "hashgrid":
             wp.launch(
                 K.surface_kernel,
                 dim=(E, n),
-                inputs=[
-                    c.grid_ids, c.points, c.normals, c.slot_start, c.slot_lower, c.slot_upper,
-                    env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset,
-                    cfg.sigma_max, cfg.search_radius, distance_scale, normals_first,
-                ],
+                inputs=[c.grid_ids, c.points, c.normals, c.slot_start, c.slot_lower, c.slot_upper] + keypoints
+                + [cfg.sigma_max, cfg.search_radius, distance_scale, normals_first],
                 outputs=[self.surface, self.nearest_index, self.keypoints],
                 device=self.device,
             )  # fmt: skip
         else:  # "scan" or "chunks": each split's best candidate, then the best of them
             if self.nearest_search == "chunks":
-                kernel = K.nearest_chunks_kernel
-                cloud = [c.chunk_points, c.chunk_point_local, c.chunk_begin, c.chunk_end, c.chunk_lower,
-                         c.chunk_upper, c.slot_chunk_start, c.slot_chunk_count, c.slot_lower, c.slot_upper]  # fmt: skip
+                kernel, cloud = K.nearest_chunks_kernel, chunks
             else:
                 kernel = K.nearest_scan_kernel
                 cloud = [c.points, c.slot_start, c.slot_count, c.slot_lower, c.slot_upper]
-            keypoints = [env_slot, cloud_to_world, body_q, self.keypoint_body, self.keypoint_offset, cfg.sigma_max]
-            wp.launch(kernel, dim=self._candidate_d2.shape, inputs=cloud + keypoints,
+            wp.launch(kernel, dim=self._candidate_d2.shape, inputs=cloud + keypoints + [cfg.sigma_max],
                       outputs=[self._candidate_d2, self._candidate_local], device=self.device)  # fmt: skip
             wp.launch(
                 K.surface_from_candidates_kernel,

@@ -388,38 +388,71 @@ def test_repeatable(rng):
         np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("search", ["scan", "chunks"])
-@pytest.mark.parametrize("splits", [1, 3, 64])
-def test_scan_splits_give_the_same_answer(rng, search, splits):
-    """The scan's and the chunked search's results do not depend on how many threads share a keypoint (3
-    divides neither the cloud sizes nor the chunk counts; 64 leaves some splits empty); exact ties between
-    equidistant points (a cloud with each point twice: the chunking may put the copies in different chunks)
-    resolve to the smallest index in every split layout, as the plain one-thread scan does."""
+def doubled_cloud_scene(rng):
+    """Clouds with every point twice (exact ties between equidistant points; the chunking may put the copies in
+    different chunks), a random scene on them, its compute() arguments and the plain one-thread scan's answer."""
     clouds = object_clouds(rng, PAPER, num_points=256)
     slices = [slice(s, s + c) for s, c in zip(clouds.starts_host, clouds.counts_host)]
     pts, nrm = clouds.points.numpy(), clouds.normals.numpy()
     twice = lambda a: [np.repeat(a[k], 2, axis=0) for k in slices]  # noqa: E731
     doubled = dw.ObjectClouds(twice(pts), twice(nrm), None, device=DEVICE)
-    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    scene = random_scene(rng, NUM_ENVS, clouds.num_clouds)
+    obj, ids, bodies = scene
     args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
     base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=1)
+    base.compute(*args)
+    return doubled, scene, args, base
+
+
+@pytest.mark.parametrize("search", ["scan", "chunks"])
+@pytest.mark.parametrize("splits", [1, 3, 64])
+def test_scan_splits_give_the_same_answer(rng, search, splits):
+    """The scan's and the chunked search's results do not depend on how many threads share a keypoint (3
+    divides neither the cloud sizes nor the chunk counts; 64 leaves some splits empty); exact ties between
+    equidistant points resolve to the smallest index in every split layout, as the plain one-thread scan does."""
+    doubled, scene, args, base = doubled_cloud_scene(rng)
     hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search=search))
     ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS, scan_splits=splits)
-    base.compute(*args)
     poison(ex)
     ex.compute(*args)
     near = ex.nearest_index.numpy()
     np.testing.assert_array_equal(near, base.nearest_index.numpy())
     np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
     assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
-    check_against_reference(ex, doubled, obj, ids, bodies, context=f"{search}, {splits} splits")
+    check_against_reference(ex, doubled, *scene, context=f"{search}, {splits} splits")
 
 
-@pytest.mark.parametrize("search, splits", [("scan", 1), ("scan", 3), ("chunks", 1), ("chunks", 3)])
-def test_ties_across_the_cloud_pick_the_smallest_index(rng, search, splits):
+def test_chunks_block_matches_the_one_thread_scan_on_ties(rng, block_threads):
+    """The block search (serial, and with a real 32-thread block whose threads share each chunk) against the
+    one-thread scan on clouds with every point twice, at random poses: the same indices and bytes, the first
+    copy always winning, and the reference agrees. The block occupancy kernel (serial, or 256 threads sharing
+    one grid) against the scatter one, too."""
+    doubled, scene, args, base = doubled_cloud_scene(rng)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search="chunks_block"))
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS, occupancy_kernel="block")
+    poison(ex)
+    ex.compute(*args)
+    near = ex.nearest_index.numpy()
+    np.testing.assert_array_equal(near, base.nearest_index.numpy())
+    np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
+    np.testing.assert_array_equal(ex.keypoints.numpy(), base.keypoints.numpy())
+    np.testing.assert_array_equal(ex.occupancy.numpy(), base.occupancy.numpy())  # the block occupancy kernel
+    assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
+    assert (near >= 0).any() and (near == -1).any(), "scene lacks a case"
+    check_against_reference(ex, doubled, *scene, context=f"chunks_block, {block_threads} threads")
+
+
+@pytest.mark.parametrize(
+    "search, splits, cpu_blocks",
+    [("scan", 1, False), ("scan", 3, False), ("chunks", 1, False), ("chunks", 3, False),
+     ("chunks_block", None, False), ("chunks_block", None, True)],
+)  # fmt: skip
+def test_ties_across_the_cloud_pick_the_smallest_index(rng, monkeypatch, search, splits, cpu_blocks):
     """Keypoints on the mirror plane of a mirror-symmetric cloud are exactly as far from a point as from its
-    mirror image. The images come second in the cloud but lie on the low-x side, which the chunked search
-    keeps in its first chunks and so may scan first: the smallest index must still win."""
+    mirror image. The images come second in the cloud but lie on the low-x side, which the chunked searches
+    keep in their first chunks and so may scan first: the smallest index must still win (for the block search
+    also with a real 32-thread block, where the tie is settled across threads)."""
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", cpu_blocks)
     half = np.column_stack([rng.uniform(0.01, 0.05, 128), rng.uniform(-0.02, 0.02, (128, 2))])
     cloud = np.concatenate([half, half * [-1.0, 1.0, 1.0]])
     cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search=search)
@@ -433,51 +466,6 @@ def test_ties_across_the_cloud_pick_the_smallest_index(rng, search, splits):
     expect = cKDTree(f32(half)).query(f32(kps))[1]
     assert (near < 128).all(), f"a tie picked the mirror image: {near}"
     np.testing.assert_array_equal(near, expect)
-
-
-def test_chunks_block_matches_the_one_thread_scan_on_ties(rng, block_threads):
-    """The block search (serial, and with a real 32-thread block whose threads share each chunk) against the
-    one-thread scan on a cloud with every point twice (exact ties, the copies possibly in different chunks),
-    at random poses: the same indices and bytes, the first copy always winning, and the reference agrees. The
-    block occupancy kernel (serial, or 256 threads sharing one grid) against the scatter one, too."""
-    clouds = object_clouds(rng, PAPER, num_points=256)
-    slices = [slice(s, s + c) for s, c in zip(clouds.starts_host, clouds.counts_host)]
-    pts, nrm = clouds.points.numpy(), clouds.normals.numpy()
-    twice = lambda a: [np.repeat(a[k], 2, axis=0) for k in slices]  # noqa: E731
-    doubled = dw.ObjectClouds(twice(pts), twice(nrm), None, device=DEVICE)
-    obj, ids, bodies = random_scene(rng, NUM_ENVS, clouds.num_clouds)
-    args = (to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
-    base = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, doubled, NUM_ENVS, scan_splits=1)
-    hand = dataclasses.replace(dw.SHADOW_HAND, config=dataclasses.replace(PAPER, nearest_search="chunks_block"))
-    ex = dw.DexRepExtractor(hand, BODY_NAMES, doubled, NUM_ENVS, occupancy_kernel="block")
-    base.compute(*args)
-    poison(ex)
-    ex.compute(*args)
-    near = ex.nearest_index.numpy()
-    np.testing.assert_array_equal(near, base.nearest_index.numpy())
-    np.testing.assert_array_equal(ex.surface.numpy(), base.surface.numpy())
-    np.testing.assert_array_equal(ex.keypoints.numpy(), base.keypoints.numpy())
-    np.testing.assert_array_equal(ex.occupancy.numpy(), base.occupancy.numpy())  # the block occupancy kernel
-    assert (near[near >= 0] % 2 == 0).all(), "a tie picked the second copy of a point"
-    assert (near >= 0).any() and (near == -1).any(), "scene lacks a case"
-    check_against_reference(ex, doubled, obj, ids, bodies, context=f"chunks_block, {block_threads} threads")
-
-
-def test_chunks_block_mirror_ties_pick_the_smallest_index(rng, block_threads):
-    """As test_ties_across_the_cloud_pick_the_smallest_index, for the block search: the mirror images' chunks
-    are nearer boxes scanned first, and in a 32-thread block the tie is settled across threads."""
-    half = np.column_stack([rng.uniform(0.01, 0.05, 128), rng.uniform(-0.02, 0.02, (128, 2))])
-    cloud = np.concatenate([half, half * [-1.0, 1.0, 1.0]])
-    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search="chunks_block")
-    clouds = dw.ObjectClouds([cloud], [np.tile([0.0, 0.0, 1.0], (256, 1))], None, device=DEVICE)
-    kps = np.column_stack([np.zeros(16), rng.uniform(-0.03, 0.03, (16, 2))])
-    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1)
-    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
-    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
-    near = ex.nearest_index.numpy()[0]
-    f32 = lambda a: a.astype(np.float32).astype(np.float64)  # noqa: E731  (what the kernels see)
-    assert (near < 128).all(), f"a tie picked the mirror image: {near}"
-    np.testing.assert_array_equal(near, cKDTree(f32(half)).query(f32(kps))[1])
 
 
 def test_chunks_tile_each_cloud_with_boxes_that_hold_them(rng):
