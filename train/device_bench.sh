@@ -4,12 +4,13 @@
 #                                                               # (SKIP_TESTS=1, SKIP_LOCALGEO=1 leave those out)
 #   bash train/device_bench.sh COMMIT env ["1024,4096,8192"]   # bench_env
 #   bash train/device_bench.sh COMMIT pretrain [MINUTES]       # Local-Geo pre-training (resumes while machine is warm)
-#   bash train/device_bench.sh COMMIT train OBS[,OBS] [MINUTES] # run.py at 8192 envs (RUN_ARGS: more run.py flags),
-#                                                               # one process per OBS on the
-#                                                               # card at once; resumes this machine's last run, else
-#                                                               # the run kept in the repo, $RUNS/OBS_seed0/
-#   bash train/device_bench.sh COMMIT eval OBS[,OBS] [EPISODES] # eval.py on this machine's last train_OBS checkpoint
-#                                                               # (else the one kept in $RUNS/OBS_seed0/)
+#   bash train/device_bench.sh COMMIT train RUN[,RUN] [MINUTES] # run.py at 8192 envs (RUN_ARGS: more run.py flags),
+#                                                               # one process per RUN on the card at once; RUN is OBS
+#                                                               # (the paper PPO preset) or OBS:PRESET, named OBS or
+#                                                               # OBS_PRESET; resumes this machine's last run, else
+#                                                               # the run kept in the repo, $RUNS/NAME_seed0/
+#   bash train/device_bench.sh COMMIT eval RUN[,RUN] [EPISODES] # eval.py on this machine's last train_NAME checkpoint
+#                                                               # (else the one kept in $RUNS/NAME_seed0/)
 # Installs this checkout beside the bundle first. The machine returns at most 8 files from $OUT, so each job
 # writes $OUT/JOB.log (everything printed: survives a time-out) and, at the end, $OUT/JOB.tgz.0, .1, ... (JSON,
 # md, the last PPO checkpoint, TensorBoard events; not the policy exports) holding the folder JOB/ (JOB: features,
@@ -18,13 +19,16 @@ set -u -o pipefail
 commit=${1:-unknown}
 what=${2:-features}
 if [ "$what" = train ] || [ "$what" = eval ]; then
-  obs_list=${3:-dexrep}
-  if [ "$obs_list" != "${obs_list%,*}" ]; then  # several runs share the card: one child per observation preset
-    for obs in ${obs_list//,/ }; do bash "$0" "$commit" "$what" "$obs" "${4:-}" & done
+  run_list=${3:-dexrep}
+  if [ "$run_list" != "${run_list%,*}" ]; then  # several runs share the card: one child per run
+    for run in ${run_list//,/ }; do bash "$0" "$commit" "$what" "$run" "${4:-}" & done
     rc=0; for pid in $(jobs -p); do wait "$pid" || rc=$?; done; exit $rc
   fi
 fi
-job=$what; [ "$what" = train ] || [ "$what" = eval ] && job=${what}_${3:-dexrep}  # this job's log, archive, folder
+# a run: OBS[:PRESET] -> obs, PPO preset and name (OBS for the paper preset, else OBS_PRESET)
+spec=${3:-dexrep}; obs=${spec%%:*}; preset=paper; [ "$spec" = "$obs" ] || preset=${spec#*:}
+name=$obs; [ "$preset" = paper ] || name=${obs}_$preset
+job=$what; [ "$what" = train ] || [ "$what" = eval ] && job=${what}_$name  # this job's log, archive, folder
 out=${OUT:-/tmp/out}
 runs=${RUNS:-train/runs/reorient}  # runs kept in the repo (they travel with the working tree)
 res=/tmp/res/$job
@@ -76,25 +80,24 @@ pretrain)
   python3 train/pretrain_localgeo.py --out "$res" --minutes "${3:-8}" --num_points 512 --batch 128 2>&1 | quiet
   pack ;;
 train)
-  obs=${3:-dexrep}
   resume=()
   last=$(ls -v "$res"/model_*.pt 2>/dev/null | tail -1)  # this machine's last call
   if [ -z "$last" ]; then  # else the run kept in the repo (train/slim_checkpoint.py copies)
-    kept=$runs/${obs}_seed0
+    kept=$runs/${name}_seed0
     last=$(ls -v "$kept"/model_*.pt 2>/dev/null | tail -1)
     [ -n "$last" ] && cp -r "$kept"/. "$res/" && last=$res/$(basename "$last")
   fi
   [ -n "$last" ] && resume=(--resume "$last")
-  python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --minutes "${4:-8}" --log_dir "$res" \
+  python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --preset "$preset" --minutes "${4:-8}" --log_dir "$res" \
     "${resume[@]}" ${RUN_ARGS:-} 2>&1 | quiet | rsl_block
   # keep the newest checkpoint only (what returns is at most 64 MiB)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;
 eval)
-  ckpt=$(ls -v /tmp/res/train_"${3:-dexrep}"/model_*.pt 2>/dev/null | tail -1)  # this machine's last run
-  kept=$runs/${3:-dexrep}_seed0
+  ckpt=$(ls -v /tmp/res/train_"$name"/model_*.pt 2>/dev/null | tail -1)  # this machine's last run
+  kept=$runs/${name}_seed0
   [ -n "$ckpt" ] || ckpt=$(ls -v "$kept"/model_*.pt 2>/dev/null | tail -1)
-  [ -n "$ckpt" ] || { echo "no train_${3:-dexrep} checkpoint on this machine or in $kept/"; exit 5; }
+  [ -n "$ckpt" ] || { echo "no train_$name checkpoint on this machine or in $kept/"; exit 5; }
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
 *)
