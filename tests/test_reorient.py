@@ -59,7 +59,8 @@ def test_observation_groups_shapes_and_layout(env, rng):
     assert (dist >= 0).all() and (dist <= 1).all()
     assert tuple(reward.shape) == (E,) and done.dtype == torch.bool
     assert set(extras) >= {"time_outs", "log"}
-    for key in ("success_rate", "successes_per_episode", "consecutive_successes", "mean_theta", "unstable_resets"):
+    for key in ("success_rate", "goal_reached_rate", "successes_per_episode", "consecutive_successes", "mean_theta",
+                "unstable_resets"):
         assert key in extras["log"]
 
 
@@ -107,9 +108,17 @@ def test_fall_and_timeout_resets(env, rng):
     q[0, sc.object_q_start + 2] -= 0.5  # env 0: the object is far below the palm
     sc.joint_q.copy_(q)
     env.episode_length_buf[1] = env.max_episode_length - 1  # env 1: last step of its episode
+    env.successes[:2] = torch.tensor([0.0, 2.0])  # env 0 reached no goal, env 1 two
+    before = env._episode_stats["goal_reached_rate"].clone()
     _, _, done, extras = env.step(torch.zeros(E, 20))
     assert done[0] and not extras["time_outs"][0]
     assert done[1] and extras["time_outs"][1]
+    # the authors' success rate: a running mean over finished episodes of "reached at least one goal"
+    reached = (env.last_episode_goals[done] > 0).float()
+    assert env.last_episode_goals[0] == 0 and env.last_episode_goals[1] >= 2
+    n = float(done.sum())
+    expected = before + n / (n + E) * (reached.mean() - before)
+    assert float(extras["log"]["goal_reached_rate"]) == pytest.approx(float(expected))
     assert env.episode_length_buf[0] == 0 and env.episode_length_buf[1] == 0
     spawn = torch.tensor(sc.spawn_pos, dtype=torch.float32)
     for e in (0, 1):  # re-spawned above the palm

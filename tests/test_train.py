@@ -153,6 +153,8 @@ def test_eval_and_curves(trained, tmp_path):
     summary = result["splits"]["test"]["summary"]
     assert summary["objects"] == 12 and summary["episodes"] == 12
     assert 0.0 <= summary["success_rate"] <= 1.0
+    # a final-pose success counts as a goal reached; reaching one is at most the goals per episode
+    assert summary["success_rate"] <= summary["goal_reached_rate"] <= summary["successes_per_episode"]
     # the env is the training one (its encoder, from run_config.json), one episode per object of the split
     assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()

@@ -5,8 +5,9 @@
 Deterministic policy (the mean action), one episode per env, ``--episodes_per_object`` envs per object
 (objects assigned round-robin and kept: no re-draw at reset), the env configured as in training (its
 run_config.json, then --set). Per object and per split: success rate (final rotation
-distance < 0.1 rad), successes per episode (goals reached, each re-drawn in place) and mean episode
-reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out); --video
+distance < 0.1 rad, the paper's text), goal-reached rate (episodes that reached at least one goal: the success
+rate the authors' code computes, and so the one behind the paper's numbers), successes per episode (goals reached,
+each re-drawn in place) and mean episode reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to --out); --video
 adds rollout_<split>.gif: the first 300 steps of the first --video_envs envs (one object each), tiled, drawn by
 MuJoCo's renderer (headless EGL) at real time, the goal shown as a translucent green copy of the object.
 """
@@ -88,12 +89,13 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
                 "object": name,
                 "episodes": int(m.sum()),
                 "success_rate": float(success[m].mean()),
+                "goal_reached_rate": float((goals[m] > 0).float().mean()),
                 "successes_per_episode": float(goals[m].mean()),
                 "mean_reward": float(ep_reward[m].mean()),
             }
         )
     summary = {"split": split, "objects": len(names), "episodes": E, "success_rate": float(success.mean()),
-               "successes_per_episode": float(goals.mean()), "mean_reward": float(ep_reward.mean()),
+               "goal_reached_rate": float((goals > 0).float().mean()), "successes_per_episode": float(goals.mean()), "mean_reward": float(ep_reward.mean()),
                "success_tolerance": tol}  # fmt: skip
     return summary, rows
 
@@ -128,17 +130,18 @@ def main(argv=None):
         results["splits"][split] = {"summary": summary, "objects": rows}
     (out / "eval.json").write_text(json.dumps(results, indent=1))
     lines = [f"# {run_config['task']} / {run_config['obs']}: {ckpt.name}", "",
-             "| split | objects | episodes | success % | successes / episode | mean reward |",
-             "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+             "| split | objects | episodes | success % (final pose) | goal reached % (authors' success) | "
+             "successes / episode | mean reward |", "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for split, r in results["splits"].items():
         s = r["summary"]
         lines.append(f"| {split} | {s['objects']} | {s['episodes']} | {100 * s['success_rate']:.1f} | "
-                     f"{s['successes_per_episode']:.2f} | {s['mean_reward']:.1f} |")  # fmt: skip
+                     f"{100 * s['goal_reached_rate']:.1f} | {s['successes_per_episode']:.2f} | "
+                     f"{s['mean_reward']:.1f} |")  # fmt: skip
     for split, r in results["splits"].items():
-        lines += ["", f"## {split}", "", "| object | success % | successes / episode | mean reward |",
-                  "|---|---:|---:|---:|"]  # fmt: skip
-        lines += [f"| {o['object']} | {100 * o['success_rate']:.1f} | {o['successes_per_episode']:.2f} | "
-                  f"{o['mean_reward']:.1f} |" for o in r["objects"]]  # fmt: skip
+        lines += ["", f"## {split}", "", "| object | success % (final pose) | goal reached % | successes / episode | "
+                  "mean reward |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+        lines += [f"| {o['object']} | {100 * o['success_rate']:.1f} | {100 * o['goal_reached_rate']:.1f} | "
+                  f"{o['successes_per_episode']:.2f} | {o['mean_reward']:.1f} |" for o in r["objects"]]  # fmt: skip
     (out / "eval.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines[: 4 + len(results["splits"])]))
     print(f"wrote {out / 'eval.json'} and {out / 'eval.md'}")

@@ -1,5 +1,5 @@
-"""Training curves from rsl-rl TensorBoard logs vs env steps, one line per run: success rate, episode return,
-goals reached per episode and rotation distance.
+"""Training curves from rsl-rl TensorBoard logs vs env steps, one line per run: goal-reached and final-pose success
+rates, episode return, goals reached per episode, rotation distance and fall rate.
 
 python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
 """
@@ -10,13 +10,15 @@ import argparse
 import json
 from pathlib import Path
 
-# rsl-rl's Training/mean_reward is the mean of per-episode reward sums; early in training, goals reached per
-# episode and the rotation distance move long before the final-pose success rate does
+# rsl-rl's Training/mean_reward is the mean of per-episode reward sums. The goal-reached rate is the authors' code's
+# success rate (logged since session 11: older event files lack it); the final-pose one is the paper's text's
 TAGS = {
-    "success rate": "Episode/success_rate",
+    "goal reached at least once (authors' success rate)": "Episode/goal_reached_rate",
+    "final-pose success rate": "Episode/success_rate",
     "mean episode return": "Training/mean_reward",
     "goals reached per episode": "Episode/successes_per_episode",
     "mean rotation distance to goal (rad)": "Episode/mean_theta",
+    "fall rate": "Episode/fall_rate",
 }
 
 
@@ -46,7 +48,7 @@ def main(argv=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, (len(TAGS) + 1) // 2, figsize=(12, 8))
+    fig, axes = plt.subplots(2, (len(TAGS) + 1) // 2, figsize=(18, 8))
     axes = axes.ravel()
     for d in map(Path, args.log_dirs):
         curves = read_run(d)
