@@ -119,8 +119,8 @@ class ReorientEnv:
         self.last_episode_success = torch.zeros(E, dtype=torch.bool, device=dev)
         self.last_episode_goals = torch.zeros(E, device=dev)
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
-        self._episode_stats = {k: torch.zeros((), device=dev) for k in ("success_rate", "goal_reached_rate",
-                                                                       "successes_per_episode", "fall_rate")}  # fmt: skip
+        episode_stats = ("success_rate", "goal_reached_rate", "successes_per_episode", "fall_rate")
+        self._episode_stats = {k: torch.zeros((), device=dev) for k in episode_stats}
         self._step_count = 0
         self._step_graph, self._graph_warm, self._capturing = None, False, False  # cfg.step_graph
         self.last_log: dict[str, torch.Tensor] = {}

@@ -59,8 +59,8 @@ def test_observation_groups_shapes_and_layout(env, rng):
     assert (dist >= 0).all() and (dist <= 1).all()
     assert tuple(reward.shape) == (E,) and done.dtype == torch.bool
     assert set(extras) >= {"time_outs", "log"}
-    for key in ("success_rate", "goal_reached_rate", "successes_per_episode", "consecutive_successes", "mean_theta",
-                "unstable_resets"):
+    logged = ("success_rate", "goal_reached_rate", "successes_per_episode", "consecutive_successes", "mean_theta")
+    for key in (*logged, "unstable_resets"):
         assert key in extras["log"]
 
 
