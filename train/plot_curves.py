@@ -59,7 +59,10 @@ def main(argv=None):
         ax.set_xlabel("env steps")
         ax.set_title(label)
         ax.grid(alpha=0.3)
-        ax.legend()
+        if ax.lines:
+            ax.legend()
+        else:  # e.g. the goal-reached rate in runs logged before it was
+            ax.text(0.5, 0.5, f"not in these runs' logs ({TAGS[label]})", ha="center", transform=ax.transAxes)
     fig.tight_layout()
     fig.savefig(args.out, dpi=120)
     print(f"wrote {args.out}")
