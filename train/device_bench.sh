@@ -88,8 +88,8 @@ train)
     [ -n "$last" ] && cp -r "$kept"/. "$res/" && last=$res/$(basename "$last")
   fi
   [ -n "$last" ] && resume=(--resume "$last")
-  python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --preset "$preset" --minutes "${4:-8}" --log_dir "$res" \
-    "${resume[@]}" ${RUN_ARGS:-} 2>&1 | quiet | rsl_block
+  python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --preset "$preset" --minutes "${4:-8}" \
+    --log_dir "$res" "${resume[@]}" ${RUN_ARGS:-} 2>&1 | quiet | rsl_block
   # keep the newest checkpoint only (what returns is at most 64 MiB)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;

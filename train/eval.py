@@ -4,13 +4,13 @@
 
 Deterministic policy (the mean action), one episode per env, ``--episodes_per_object`` envs per object
 (objects assigned round-robin and kept: no re-draw at reset), the env configured as in training (its
-run_config.json, then --set). Per object and per split: success rate (final rotation
-distance < 0.1 rad, the paper's text), goal-reached rate (episodes that reached at least one goal: the success
-rate the authors' code computes, and so the one behind the paper's numbers), successes per episode (goals
-reached, each re-drawn in place) and mean episode reward. Prints the table and writes eval.json and eval.md
-next to the checkpoint (or to --out); --video
-adds rollout_<split>.gif: the first 300 steps of the first --video_envs envs (one object each), tiled, drawn by
-MuJoCo's renderer (headless EGL) at real time, the goal shown as a translucent green copy of the object.
+run_config.json, then --set). Per object and per split: success rate (final rotation distance < 0.1 rad, the
+paper's text), goal-reached rate (episodes that reached at least one goal: the success rate the authors' code
+computes, and so the one behind the paper's numbers), successes per episode (goals reached, each re-drawn in
+place) and mean episode reward. Prints the table and writes eval.json and eval.md next to the checkpoint (or to
+--out); --video adds rollout_<split>.gif: the first 300 steps of the first --video_envs envs (one object each),
+tiled, drawn by MuJoCo's renderer (headless EGL) at real time, the goal shown as a translucent green copy of the
+object.
 """
 
 from __future__ import annotations

@@ -206,7 +206,8 @@ def check_resume(path: str, run_config: dict) -> None:
 
 
 class ProgressLine:
-    """One line per iteration: iteration, env-steps/s, mean step reward, success rate; stops at --minutes."""
+    """One line per iteration: iteration, env-steps/s, mean step reward, success (the goal-reached rate, as the
+    authors' code counts it) and goals per episode; stops at --minutes."""
 
     def __init__(self, env, steps_per_env: int, minutes: float | None):
         self.env, self.steps, self.minutes = env, steps_per_env, minutes
@@ -218,9 +219,10 @@ class ProgressLine:
         self.t_last = now
         log = getattr(self.env, "last_log", {})
         rew = float(getattr(self.env, "last_reward_mean", float("nan")))
-        succ = float(log.get("success_rate", float("nan")))
+        succ = float(log.get("goal_reached_rate", float("nan")))
+        goals = float(log.get("successes_per_episode", float("nan")))
         print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | success {succ:5.3f} | "
-              f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
+              f"goals/episode {goals:5.3f} | {(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
         if self.minutes is not None and now - self.t0 > 60 * self.minutes:
             raise _TimeBudgetReached
 
