@@ -42,6 +42,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("log_dirs", nargs="+")
     ap.add_argument("--out", default="curves.png")
+    ap.add_argument("--max_env_steps", type=float, default=None, help="plot up to this many env steps (equal budgets)")
     args = ap.parse_args(argv)
     import matplotlib
 
@@ -54,7 +55,9 @@ def main(argv=None):
         curves = read_run(d)
         for ax, label in zip(axes, TAGS):
             if label in curves:
-                ax.plot(*curves[label], label=d.name)
+                steps, values = curves[label]
+                n = len(steps) if args.max_env_steps is None else sum(x <= args.max_env_steps for x in steps)
+                ax.plot(steps[:n], values[:n], label=d.name)
     for ax, label in zip(axes, TAGS):
         ax.set_xlabel("env steps")
         ax.set_title(label)
