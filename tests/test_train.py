@@ -168,3 +168,5 @@ def test_eval_and_curves(trained, tmp_path):
     assert ((g > r + 40) & (g > b + 40)).sum() > 200  # the goal
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])
     assert (tmp_path / "curves.png").stat().st_size > 1000
+    with pytest.raises(SystemExit, match="--max_env_steps 0: give a positive number of env steps"):
+        plot_curves.main([str(log_dir), "--max_env_steps", "0"])

@@ -44,6 +44,8 @@ def main(argv=None):
     ap.add_argument("--out", default="curves.png")
     ap.add_argument("--max_env_steps", type=float, default=None, help="plot up to this many env steps (equal budgets)")
     args = ap.parse_args(argv)
+    if args.max_env_steps is not None and args.max_env_steps <= 0:
+        raise SystemExit(f"--max_env_steps {args.max_env_steps:g}: give a positive number of env steps")
     import matplotlib
 
     matplotlib.use("Agg")
