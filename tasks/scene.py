@@ -64,6 +64,10 @@ class SceneCfg:
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
     spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn from the palm origin, world axes
+    # The hand model's floor plane lies 0.14 m below the palm: it caught a dropped object within the task's fall
+    # distance (0.24 m from the goal), so the episode ran on with the object on the floor. The authors' palm is
+    # ~0.5 m above their ground (hand at z = 0.5), where a drop passes the fall distance first: do the same.
+    floor_below_palm: float = 0.5  # m; the static ground planes are moved to this depth under the palm
     # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); a few
     # row copies per step (bench_env measures both)
     redraw_objects: bool = True
@@ -136,6 +140,7 @@ class HandObjectScene:
         newton.eval_fk(hand_model, hand_model.joint_q, hand_model.joint_qd, state)
         palm_pose = state.body_q.numpy()[palm[0]]
         self.spawn_pos = palm_pose[:3] + np.asarray(cfg.spawn_offset)
+        self.floor_z = self._lower_floor(hand, float(palm_pose[2]) - cfg.floor_below_palm)
         self.hand_body_names = [_leaf(label) for label in hand.body_label]
         self.hand_dofs = hand.joint_dof_count
         self.hand_coords = hand.joint_coord_count
@@ -253,6 +258,17 @@ class HandObjectScene:
             hand.joint_target_ke[k] = d.wrist_stiffness if wrist else d.finger_stiffness
             hand.joint_target_kd[k] = d.wrist_damping if wrist else d.finger_damping
             hand.joint_damping[k] = 0.0
+
+    @staticmethod
+    def _lower_floor(hand, z: float) -> float:
+        """Put the model's static ground planes at height ``z`` (SceneCfg.floor_below_palm says why)."""
+        import newton
+
+        static = [i for i in range(hand.shape_count) if hand.shape_body[i] == -1]
+        for i in (i for i in static if hand.shape_type[i] == newton.GeoType.PLANE):
+            p, q = hand.shape_transform[i][:3], hand.shape_transform[i][3:]
+            hand.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
+        return z
 
     @staticmethod
     def _dof_joint_label(hand, dof: int) -> str:

@@ -125,6 +125,25 @@ def test_fall_and_timeout_resets(env, rng):
         assert (sc.body_q[e, sc.object_body, :3] - spawn).abs().max() <= env.cfg.reset_position_noise + 1e-5
 
 
+def test_object_dropped_beside_the_palm_ends_the_episode(env):
+    """A drop passes the fall distance before it lands: the hand model's floor, 0.14 m below the palm, used to catch
+    the object 0.23 m from the goal (under the 0.24 m fall distance) and the episode ran on with it on the floor."""
+    sc = env.scene
+    palm_z = float(sc.spawn_pos[2] - sc.cfg.spawn_offset[2])
+    assert sc.floor_z == pytest.approx(palm_z - sc.cfg.floor_below_palm)
+    env.step(torch.zeros(E, 20))
+    q = sc.joint_q.clone()
+    q[0, sc.object_q_start] += 0.12  # env 0: beside the palm, in the air
+    sc.joint_q.copy_(q)
+    for _ in range(30):
+        z = float(sc.body_q[0, sc.object_body, 2])
+        _, _, done, extras = env.step(torch.zeros(E, 20))
+        if done[0]:
+            break
+    assert done[0] and not extras["time_outs"][0], "the dropped object's episode did not end"
+    assert z > sc.floor_z + 0.1  # it ended in the air, not on the floor
+
+
 def test_unstable_env_is_reset_counted_and_not_passed_on(env, rng):
     env.step(random_actions(rng))
     sc = env.scene
