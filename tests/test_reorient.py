@@ -259,21 +259,30 @@ def test_scripted_hand_holds_and_rolls_the_object(env):
     thumb = [i for i, j in enumerate(sc.actuator_joints) if j.endswith(("THJ1", "THJ0"))]
     assert len(fingers) == 8 and len(thumb) == 2
 
-    def roll(t):
-        a = torch.zeros(E, 20)
-        a[:, fingers] = 0.6 * math.sin(2 * math.pi * t / 60)  # curl and open the fingers at 1 Hz
-        a[:, thumb] = -0.6 * math.sin(2 * math.pi * t / 60)
-        return a
+    def roll(t, still):
+        a = still.clone()
+        a[:, fingers] += 0.6 * math.sin(2 * math.pi * t / 60)  # curl and open the fingers at 1 Hz
+        a[:, thumb] -= 0.6 * math.sin(2 * math.pi * t / 60)
+        return a.clamp(-1.0, 1.0)
 
     rotation = {}
-    for name, policy in (("hold", lambda t: torch.zeros(E, 20)), ("roll", roll)):
+    for name, policy in (("hold", lambda t, still: still), ("roll", roll)):
         env.reset()
+        # a repeatable start: the hand in its default pose, the object upright above the palm (a random spawn may
+        # slide off the palm before any finger moves, which says nothing about the gains)
+        q = sc.joint_q.clone()
+        q[:, : env._hand_dofs] = sc.default_joint_q[: env._hand_dofs]
+        q[:, sc.object_q_start + 3 : sc.object_q_start + 7] = torch.tensor([0.0, 0.0, 0.0, 1.0])  # (x, y, z, w)
+        sc.joint_q.copy_(q)
+        sc.joint_target_q.copy_(q)
+        sc.reset_worlds(torch.ones(E, dtype=torch.bool))
+        still = env._actions_of(q[:, : env._hand_dofs])  # the targets of that pose: the hand stays still
         fell = torch.zeros(E, dtype=torch.bool)
         for _ in range(60):  # 1 s to settle on the palm
-            fell |= env.step(torch.zeros(E, 20))[2]
+            fell |= env.step(still)[2]
         start = sc.body_q[:, sc.object_body, 3:7].clone()
         for t in range(90):
-            fell |= env.step(policy(t))[2]
+            fell |= env.step(policy(t, still))[2]
         assert not fell.any(), f"{name}: the object fell in envs {fell.nonzero().flatten().tolist()}"
         rotation[name] = quat.rotation_distance(sc.body_q[:, sc.object_body, 3:7], start)
     assert rotation["hold"].mean() < 0.1, rotation  # a round object may still roll a little in a still hand
