@@ -34,6 +34,17 @@ def random_quat(n: int, generator: torch.Generator, device) -> torch.Tensor:
     return q * torch.where(q[:, 3:] < 0, -1.0, 1.0)
 
 
+def random_quat_xy(n: int, generator: torch.Generator, device) -> torch.Tensor:
+    """The authors' random rotations (IsaacGymEnvs' ``randomize_rotation``): a rotation about x times one about y,
+    each angle uniform in [-pi, pi]. Not uniform on SO(3); w >= 0."""
+    half = (torch.rand((n, 2), generator=generator, device=device) - 0.5) * math.pi  # half-angles in [-pi/2, pi/2]
+    s, c = torch.sin(half), torch.cos(half)
+    zero = torch.zeros_like(s[:, 0])
+    qx = torch.stack((s[:, 0], zero, zero, c[:, 0]), dim=-1)
+    qy = torch.stack((zero, s[:, 1], zero, c[:, 1]), dim=-1)
+    return quat_mul(qx, qy)
+
+
 def rotation_distance(q: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     """The rotation angle of q * goal^-1 in [0, pi] (the authors' 2 asin(|dq.xyz|))."""
     dq = quat_mul(q, quat_conjugate(goal))

@@ -29,6 +29,7 @@ OBS_PRESETS = {
     "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy
     "base": ("prop",),  # the paper's Base: proprioception, object and goal state only
 }
+ROTATION_SAMPLERS = {"uniform": quat.random_quat, "authors": quat.random_quat_xy}
 FINGERTIPS = ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal")
 
 
@@ -55,6 +56,9 @@ class ReorientEnvCfg:
     obs: str = "dexrep"  # observation preset: dexrep | base
     episode_length: int = 600  # control steps
     reset_position_noise: float = 0.01  # m, object spawn
+    # spawn and goal rotations: "uniform" on SO(3) (the paper's "random rotation"), or "authors" (their code's, from
+    # IsaacGymEnvs: a rotation about x times one about y, each angle uniform in [-pi, pi]; not uniform on SO(3))
+    rotation_sampling: str = "uniform"
     reset_dof_pos_noise: float = 0.2  # fraction of each joint's range
     goal_position_offset: tuple[float, float, float] = (0.0, 0.0, -0.04)  # goal position = spawn + this (authors)
     obs_clip: float = 5.0
@@ -77,6 +81,9 @@ class ReorientEnv:
     def __init__(self, cfg: ReorientEnvCfg, verbose: bool = True):
         if cfg.obs not in OBS_PRESETS:
             raise ValueError(f"ReorientEnv: unknown obs preset {cfg.obs!r}; use one of {sorted(OBS_PRESETS)}")
+        if cfg.rotation_sampling not in ROTATION_SAMPLERS:
+            raise ValueError(f"ReorientEnv: rotation_sampling={cfg.rotation_sampling!r}; use one of "
+                             f"{sorted(ROTATION_SAMPLERS)}")  # fmt: skip
         if cfg.localgeo_mode not in ("cached", "per_step"):
             raise ValueError(f"ReorientEnv: localgeo_mode={cfg.localgeo_mode!r}; use 'cached' or 'per_step'")
         self.cfg = cfg
@@ -145,6 +152,10 @@ class ReorientEnv:
     def _uniform(self, *shape) -> torch.Tensor:
         return torch.rand(shape, generator=self._gen, device=self.device)
 
+    def _random_rotations(self) -> torch.Tensor:
+        """(E, 4) spawn or goal rotations, as ReorientEnvCfg.rotation_sampling says."""
+        return ROTATION_SAMPLERS[self.cfg.rotation_sampling](self.num_envs, self._gen, self.device)
+
     def _reset_envs(self, mask: torch.Tensor) -> None:
         """Re-spawn the masked envs: hand near its default pose, object above the palm, new goal. Device-only."""
         sc, cfg, E = self.scene, self.cfg, self.num_envs
@@ -157,13 +168,13 @@ class ReorientEnv:
         hand_q = default + cfg.reset_dof_pos_noise * ((lo - default) + (hi - lo) * self._uniform(E, self._hand_dofs))
         hand_q = torch.minimum(torch.maximum(hand_q, lo), hi)
         obj_pos = self._spawn + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
-        obj_quat = quat.random_quat(E, self._gen, self.device)
+        obj_quat = self._random_rotations()
         q = torch.cat([hand_q, obj_pos, obj_quat], dim=1)
         sc.joint_q.copy_(torch.where(m, q, sc.joint_q))
         sc.joint_qd.copy_(torch.where(m, torch.zeros_like(sc.joint_qd), sc.joint_qd))
         sc.joint_target_q.copy_(torch.where(m, q, sc.joint_target_q))
         sc.reset_worlds(mask)
-        self.goal_quat.copy_(torch.where(m, quat.random_quat(E, self._gen, self.device), self.goal_quat))
+        self.goal_quat.copy_(torch.where(m, self._random_rotations(), self.goal_quat))
         self.actions.copy_(torch.where(m, self._actions_of(hand_q), self.actions))
         zero = torch.zeros((), device=self.device)
         self.episode_length_buf.copy_(torch.where(mask, 0, self.episode_length_buf))
@@ -246,9 +257,7 @@ class ReorientEnv:
         success = r["success"] & stable
         self.successes += success.float()
         # success: a new goal, same episode
-        self.goal_quat.copy_(
-            torch.where(success[:, None], quat.random_quat(self.num_envs, self._gen, self.device), self.goal_quat)
-        )
+        self.goal_quat.copy_(torch.where(success[:, None], self._random_rotations(), self.goal_quat))
         time_out = self.episode_length_buf >= self.max_episode_length
         fell = r["fell"] & stable
         done = fell | time_out | unstable

@@ -29,6 +29,24 @@ def test_random_quat_is_unit_and_uniform(rng):
     assert abs(angle.mean() - (np.pi / 2 + 2 / np.pi)) < 0.02
 
 
+def test_random_quat_xy_is_the_authors_x_then_y_rotation(rng):
+    """IsaacGymEnvs' randomize_rotation: rot_x(a) * rot_y(b), a and b uniform in [-pi, pi]."""
+    from scipy.stats import kstest
+
+    g = torch.Generator().manual_seed(int(rng.integers(1 << 62)))
+    q = quat.random_quat_xy(20000, g, "cpu").double()
+    np.testing.assert_allclose(q.norm(dim=-1).numpy(), 1.0, atol=1e-6)
+    assert (q[:, 3] >= 0).all()
+    a, b = (2 * torch.atan2(q[:, k], q[:, 3]).numpy() for k in (0, 1))  # tan(a/2) = x / w, tan(b/2) = y / w
+    expected = Rotation.from_euler("XY", np.stack([a, b], 1))  # intrinsic: about x, then about the new y
+    np.testing.assert_allclose(Rotation.from_quat(q.numpy()).as_matrix(), expected.as_matrix(), atol=1e-5)
+    for angle in (a, b):
+        assert kstest(angle, "uniform", args=(-np.pi, 2 * np.pi)).pvalue > 1e-3
+    # not uniform on SO(3): identity-near rotations are likelier than under the Haar measure
+    near = Rotation.from_quat(q.numpy()).magnitude() < 0.5
+    assert near.mean() > 2 * (0.5 - np.sin(0.5)) / np.pi  # uniform SO(3): P(angle < t) = (t - sin t) / pi (2.5x)
+
+
 def test_reorient_reward_matches_numpy(rng):
     n = 256
     pos = rng.normal(size=(n, 3)) * 0.15

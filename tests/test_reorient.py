@@ -244,6 +244,23 @@ def test_bad_configuration_is_a_clear_error(encoder_path):
         ReorientEnv(dataclasses.replace(ReorientEnvCfg(num_envs=2, device="cpu"), objects=("no_such_object",)))
     with pytest.raises(ValueError, match="cannot hold all 2 objects"):
         ReorientEnv(ReorientEnvCfg(num_envs=1, device="cpu", objects=OBJECTS))
+    with pytest.raises(ValueError, match="rotation_sampling='haar'; use one of \\['authors', 'uniform'\\]"):
+        make_env(encoder_path, rotation_sampling="haar")
+
+
+def test_authors_rotation_sampling_draws_spawns_and_goals_about_x_then_y(env, monkeypatch):
+    """rotation_sampling="authors": rot_x(a) rot_y(b), whose quaternion (sx cy, cx sy, sx sy, cx cy) has x y = z w
+    (a uniform draw almost never does)."""
+    sc = env.scene
+    monkeypatch.setattr(env.cfg, "rotation_sampling", "authors")
+    env._reset_envs(torch.ones(E, dtype=torch.bool))
+    for q in (env.goal_quat, sc.joint_q[:, sc.object_q_start + 3 : sc.object_q_start + 7]):
+        x, y, z, w = q.double().unbind(-1)
+        torch.testing.assert_close(x * y, z * w, atol=1e-6, rtol=0)
+    monkeypatch.setattr(env.cfg, "rotation_sampling", "uniform")
+    env._reset_envs(torch.ones(E, dtype=torch.bool))
+    x, y, z, w = env.goal_quat.double().unbind(-1)
+    assert ((x * y - z * w).abs() > 1e-3).any()
 
 
 def test_wrong_action_shape_is_a_clear_error(env):
