@@ -112,6 +112,9 @@ class HandObjectScene:
             raise ValueError(f"HandObjectScene: unknown hand {cfg.hand!r}; known: {sorted(HAND_PALM)}")
         if not object_names:
             raise ValueError("HandObjectScene: object_names is empty; pass the split's objects")
+        if not cfg.floor_below_palm > 0:
+            raise ValueError(f"HandObjectScene: floor_below_palm={cfg.floor_below_palm}; give the floor's depth under "
+                             f"the palm in metres (> 0; default 0.5)")  # fmt: skip
         if num_envs < len(object_names):
             raise ValueError(
                 f"HandObjectScene: {num_envs} envs cannot hold all {len(object_names)} objects; "

@@ -246,6 +246,8 @@ def test_bad_configuration_is_a_clear_error(encoder_path):
         ReorientEnv(ReorientEnvCfg(num_envs=1, device="cpu", objects=OBJECTS))
     with pytest.raises(ValueError, match="rotation_sampling='haar'; use one of \\['authors', 'uniform'\\]"):
         make_env(encoder_path, rotation_sampling="haar")
+    with pytest.raises(ValueError, match="floor_below_palm=0.0; give the floor's depth under the palm"):
+        make_env(encoder_path, scene=SceneCfg(floor_below_palm=0.0))
 
 
 def test_authors_rotation_sampling_draws_spawns_and_goals_about_x_then_y(env, monkeypatch):
