@@ -143,7 +143,8 @@ class HandObjectScene:
         newton.eval_fk(hand_model, hand_model.joint_q, hand_model.joint_qd, state)
         palm_pose = state.body_q.numpy()[palm[0]]
         self.spawn_pos = palm_pose[:3] + np.asarray(cfg.spawn_offset)
-        self.floor_z = self._lower_floor(hand, float(palm_pose[2]) - cfg.floor_below_palm)
+        self.floor_z = float(palm_pose[2]) - cfg.floor_below_palm
+        self._move_floor(hand, self.floor_z)
         self.hand_body_names = [_leaf(label) for label in hand.body_label]
         self.hand_dofs = hand.joint_dof_count
         self.hand_coords = hand.joint_coord_count
@@ -263,15 +264,14 @@ class HandObjectScene:
             hand.joint_damping[k] = 0.0
 
     @staticmethod
-    def _lower_floor(hand, z: float) -> float:
+    def _move_floor(hand, z: float) -> None:
         """Put the model's static ground planes at height ``z`` (SceneCfg.floor_below_palm says why)."""
         import newton
 
-        static = [i for i in range(hand.shape_count) if hand.shape_body[i] == -1]
-        for i in (i for i in static if hand.shape_type[i] == newton.GeoType.PLANE):
-            p, q = hand.shape_transform[i][:3], hand.shape_transform[i][3:]
-            hand.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
-        return z
+        for i in range(hand.shape_count):
+            if hand.shape_body[i] == -1 and hand.shape_type[i] == newton.GeoType.PLANE:
+                p, q = hand.shape_transform[i][:3], hand.shape_transform[i][3:]
+                hand.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
 
     @staticmethod
     def _dof_joint_label(hand, dof: int) -> str:
