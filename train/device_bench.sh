@@ -11,6 +11,14 @@
 #                                                               # the run kept in the repo, $RUNS/NAME_seed0/
 #   bash train/device_bench.sh COMMIT eval RUN[,RUN] [EPISODES] # eval.py on this machine's last train_NAME checkpoint
 #                                                               # (else the one kept in $RUNS/NAME_seed0/)
+#   BACKGROUND=1 bash train/device_bench.sh COMMIT train RUN[,RUN] MINUTES  # the same runs, started in a new process
+#                                                               # session that outlives the call while the machine is
+#                                                               # held: the env is built once for all the calls, and a
+#                                                               # machine taken back loses only what came after the
+#                                                               # last collect; the call itself returns at once
+#   bash train/device_bench.sh COMMIT collect RUN[,RUN] [WAIT_S] # waits WAIT_S seconds (default 540) or until the
+#                                                               # background runs end, then returns each run's newest
+#                                                               # checkpoint, TensorBoard events and log
 # Installs this checkout beside the bundle first. The machine returns at most 8 files from $OUT, so each job
 # writes $OUT/JOB.log (everything printed: survives a time-out) and, at the end, $OUT/JOB.tgz.0, .1, ... (JSON,
 # md, the last PPO checkpoint, TensorBoard events; not the policy exports) holding the folder JOB/ (JOB: features,
@@ -34,14 +42,18 @@ runs=${RUNS:-train/runs/reorient}  # runs kept in the repo (they travel with the
 res=/tmp/res/$job
 # pre-training and training resume from their own checkpoints while the machine is warm
 [ "$what" = pretrain ] || [ "$what" = train ] || rm -rf "$res"
+[ "$what" = collect ] && res=/tmp/res/collect_runs  # collect's own files; the runs it returns are in train_NAME
 mkdir -p "$out" "$res"
 exec > >(tee -a "$out/$job.log") 2>&1
 test -f /tmp/site/.ok || { echo "machine is fresh: stage the bundle again"; exit 3; }
 pkg=/tmp/dexrep_$job  # this call's checkout, not an earlier call's (one per job: jobs may run side by side)
 rm -rf "$pkg"
+[ "$what" = collect ] && what=collect_runs  # it reads what the runs wrote: nothing to install
+[ "$what" = collect_runs ] || {
 # flock: the build writes build/ and *.egg-info into this tree, so side-by-side jobs install one at a time
 flock /tmp/dexrep_install.lock env PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation \
   --no-index --target "$pkg" . >"$res/install.log" 2>&1 || { cat "$res/install.log"; exit 4; }
+}
 export PYTHONPATH=$pkg:/tmp/site DEXREP_ASSETS=$PWD/assets_usd PYTHONUNBUFFERED=1
 # CUDA binaries prebuilt without a GPU (train/prebuild_cuda_kernels.py; carry .device/warp_cache.tar.xz once
 # per machine): Warp loads a module from it when the module's hash matches and compiles the rest as usual
@@ -88,8 +100,19 @@ train)
     [ -n "$last" ] && cp -r "$kept"/. "$res/" && last=$res/$(basename "$last")
   fi
   [ -n "$last" ] && resume=(--resume "$last")
-  python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --preset "$preset" --minutes "${4:-8}" \
-    --log_dir "$res" "${resume[@]}" ${RUN_ARGS:-} 2>&1 | quiet | rsl_block
+  train=(python3 train/run.py --task reorient --num_envs 8192 --obs "$obs" --preset "$preset" --minutes "${4:-8}"
+    --log_dir "$res" "${resume[@]}" ${RUN_ARGS:-})
+  if [ "${BACKGROUND:-0}" = 1 ]; then
+    # run from a copy of this call's tree: the next call's tree replaces this one while the run still reads it
+    tree=/tmp/tree_$job; rm -rf "$tree" "$res/exit_code"; mkdir -p "$tree"
+    tar --exclude=./.device -cf - . | tar -xf - -C "$tree"
+    export DEXREP_ASSETS=$tree/assets_usd
+    cd "$tree" && setsid nohup bash -c '"${@:2}" >"$1/train.log" 2>&1; echo $? >"$1/exit_code"' _ "$res" "${train[@]}" \
+      </dev/null >/dev/null 2>&1 &
+    echo "train_$name: started in the background (log $res/train.log); collect returns its checkpoints"
+    exit 0
+  fi
+  "${train[@]}" 2>&1 | quiet | rsl_block
   # keep the newest checkpoint only (what returns is at most 64 MiB)
   ls -v "$res"/model_*.pt 2>/dev/null | head -n -1 | xargs -r rm
   pack ;;
@@ -100,6 +123,27 @@ eval)
   [ -n "$ckpt" ] || { echo "no train_$name checkpoint on this machine or in $kept/"; exit 5; }
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
+collect_runs)
+  names=(); for spec in ${3//,/ }; do o=${spec%%:*}; n=$o; [ "$spec" = "$o" ] || n=${o}_${spec#*:}; names+=("$n"); done
+  deadline=$((SECONDS + ${4:-540}))
+  while [ $SECONDS -lt $deadline ]; do
+    running=0; for n in "${names[@]}"; do [ -d /tmp/res/train_$n ] && [ ! -f /tmp/res/train_$n/exit_code ] && running=1; done
+    [ $running = 0 ] && break
+    sleep 5
+  done
+  for n in "${names[@]}"; do
+    run=/tmp/res/train_$n
+    [ -f "$run/train.log" ] || { echo "train_$n: no background run on this machine (a fresh machine? start it again)"; continue; }
+    state="still running"; [ -f "$run/exit_code" ] && state="ended, exit code $(cat "$run/exit_code")"
+    quiet <"$run/train.log" | rsl_block >"$out/train_$n.log"
+    # the newest checkpoint that is not being written (torch.save of ~21 MB takes well under a second)
+    ckpt=$(find "$run" -maxdepth 1 -name 'model_*.pt' ! -newermt '3 seconds ago' | sort -V | tail -1)
+    echo "train_$n: $state; $(grep -c '^it ' "$out/train_$n.log") iterations logged; returning ${ckpt:-no checkpoint}"
+    find "$run" -maxdepth 1 -name 'model_*.pt' | sort -V | head -n -2 | xargs -r rm  # keep the newest two
+    files=(run_config.json $(cd "$run" && ls events.out.tfevents.* 2>/dev/null)); [ -n "$ckpt" ] && files+=("$(basename "$ckpt")")
+    tar -C /tmp/res -czf - "${files[@]/#/train_$n/}" | split -b 15m -d -a 1 - "$out/train_$n.tgz."
+  done
+  ls -la "$out" ;;
 *)
-  echo "device_bench.sh: unknown job $what (features | env | pretrain | train | eval)"; exit 2 ;;
+  echo "device_bench.sh: unknown job $what (features | env | pretrain | train | eval | collect)"; exit 2 ;;
 esac
