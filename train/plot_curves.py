@@ -53,13 +53,17 @@ def main(argv=None):
 
     fig, axes = plt.subplots(2, (len(TAGS) + 1) // 2, figsize=(18, 8))
     axes = axes.ravel()
-    for d in map(Path, args.log_dirs):
+    dirs = [Path(d).resolve() for d in args.log_dirs]
+    names = [d.name for d in dirs]
+    for d in dirs:
+        # runs of one name from different folders (train/runs/reorient_old_floor/dexrep_seed0, ...) keep the parent
+        label_of_run = d.name if names.count(d.name) == 1 else f"{d.parent.name}/{d.name}"
         curves = read_run(d)
         for ax, label in zip(axes, TAGS):
             if label in curves:
                 steps, values = curves[label]
                 n = len(steps) if args.max_env_steps is None else sum(x <= args.max_env_steps for x in steps)
-                ax.plot(steps[:n], values[:n], label=d.name)
+                ax.plot(steps[:n], values[:n], label=label_of_run)
     for ax, label in zip(axes, TAGS):
         ax.set_xlabel("env steps")
         ax.set_title(label)
