@@ -42,14 +42,12 @@ runs=${RUNS:-train/runs/reorient}  # runs kept in the repo (they travel with the
 res=/tmp/res/$job
 # pre-training and training resume from their own checkpoints while the machine is warm
 [ "$what" = pretrain ] || [ "$what" = train ] || rm -rf "$res"
-[ "$what" = collect ] && res=/tmp/res/collect_runs  # collect's own files; the runs it returns are in train_NAME
 mkdir -p "$out" "$res"
 exec > >(tee -a "$out/$job.log") 2>&1
 test -f /tmp/site/.ok || { echo "machine is fresh: stage the bundle again"; exit 3; }
 pkg=/tmp/dexrep_$job  # this call's checkout, not an earlier call's (one per job: jobs may run side by side)
 rm -rf "$pkg"
-[ "$what" = collect ] && what=collect_runs  # it reads what the runs wrote: nothing to install
-[ "$what" = collect_runs ] || {
+[ "$what" = collect ] || {  # collect reads what the runs wrote: nothing to install
 # flock: the build writes build/ and *.egg-info into this tree, so side-by-side jobs install one at a time
 flock /tmp/dexrep_install.lock env PYTHONPATH=/tmp/site python3 -m pip install -q --no-deps --no-build-isolation \
   --no-index --target "$pkg" . >"$res/install.log" 2>&1 || { cat "$res/install.log"; exit 4; }
@@ -123,7 +121,7 @@ eval)
   [ -n "$ckpt" ] || { echo "no train_$name checkpoint on this machine or in $kept/"; exit 5; }
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
-collect_runs)
+collect)
   names=(); for spec in ${3//,/ }; do o=${spec%%:*}; n=$o; [ "$spec" = "$o" ] || n=${o}_${spec#*:}; names+=("$n"); done
   deadline=$((SECONDS + ${4:-540}))
   while [ $SECONDS -lt $deadline ]; do
