@@ -34,8 +34,9 @@ if [ "$what" = train ] || [ "$what" = eval ]; then
   fi
 fi
 # a run: OBS[:PRESET] -> obs, PPO preset and name (OBS for the paper preset, else OBS_PRESET)
+run_name() { local o=${1%%:*} p=paper; [ "$1" = "$o" ] || p=${1#*:}; if [ "$p" = paper ]; then echo "$o"; else echo "${o}_$p"; fi; }
 spec=${3:-dexrep}; obs=${spec%%:*}; preset=paper; [ "$spec" = "$obs" ] || preset=${spec#*:}
-name=$obs; [ "$preset" = paper ] || name=${obs}_$preset
+name=$(run_name "$spec")
 job=$what; [ "$what" = train ] || [ "$what" = eval ] && job=${what}_$name  # this job's log, archive, folder
 out=${OUT:-/tmp/out}
 runs=${RUNS:-train/runs/reorient}  # runs kept in the repo (they travel with the working tree)
@@ -122,10 +123,11 @@ eval)
   python3 train/eval.py --checkpoint "$ckpt" --episodes_per_object "${4:-100}" --out "$res" 2>&1 | quiet
   pack ;;
 collect)
-  names=(); for spec in ${3//,/ }; do o=${spec%%:*}; n=$o; [ "$spec" = "$o" ] || n=${o}_${spec#*:}; names+=("$n"); done
+  [[ ${4:-540} =~ ^[0-9]+$ ]] || { echo "device_bench.sh collect: WAIT_S is whole seconds, got '$4'"; exit 2; }
+  names=(); for spec in ${3//,/ }; do names+=("$(run_name "$spec")"); done
   deadline=$((SECONDS + ${4:-540}))
-  while [ $SECONDS -lt $deadline ]; do
-    running=0; for n in "${names[@]}"; do [ -d /tmp/res/train_$n ] && [ ! -f /tmp/res/train_$n/exit_code ] && running=1; done
+  while [ $SECONDS -lt $deadline ]; do  # a background run writes train.log at once and exit_code when it ends
+    running=0; for n in "${names[@]}"; do r=/tmp/res/train_$n; [ -f $r/train.log ] && [ ! -f $r/exit_code ] && running=1; done
     [ $running = 0 ] && break
     sleep 5
   done
