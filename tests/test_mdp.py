@@ -40,7 +40,7 @@ def test_random_quat_xy_is_the_authors_x_then_y_rotation(rng):
     a, b = (2 * torch.atan2(q[:, k], q[:, 3]).numpy() for k in (0, 1))  # tan(a/2) = x / w, tan(b/2) = y / w
     expected = Rotation.from_euler("XY", np.stack([a, b], 1))  # intrinsic: about x, then about the new y
     np.testing.assert_allclose(Rotation.from_quat(q.numpy()).as_matrix(), expected.as_matrix(), atol=1e-5)
-    for angle in (a, b):  # 1e-6: a correct sampler fails once in 10^6 runs (1e-3 failed a CI run); a wrong one p ~ 0
+    for angle in (a, b):  # 1e-6: a correct sampler fails ~2 runs in 10^6 (1e-3 failed a CI run); a wrong one p ~ 0
         assert kstest(angle, "uniform", args=(-np.pi, 2 * np.pi)).pvalue > 1e-6
     # not uniform on SO(3): identity-near rotations are likelier than under the Haar measure
     near = Rotation.from_quat(q.numpy()).magnitude() < 0.5
