@@ -124,6 +124,7 @@ class ReorientEnv:
         self.actions = torch.zeros(E, self.num_actions, device=dev)
         self.successes = torch.zeros(E, device=dev)  # goals reached this episode
         self.last_episode_success = torch.zeros(E, dtype=torch.bool, device=dev)
+        self.last_episode_fell = torch.zeros(E, dtype=torch.bool, device=dev)
         self.last_episode_goals = torch.zeros(E, device=dev)
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
         episode_stats = ("success_rate", "goal_reached_rate", "successes_per_episode", "fall_rate")
@@ -264,6 +265,7 @@ class ReorientEnv:
         # per env, of the step just taken (read where done, before the resets below): the episode's outcome
         self.last_episode_success = success & ~fell  # final rotation within tolerance, object still on the hand
         self.last_episode_goals = self.successes.clone()  # goals reached in the episode (each re-drawn in place)
+        self.last_episode_fell = fell  # the object dropped past the fall distance (not a timeout, not unstable)
         self.last_log = self._log(r, done, fell, unstable)
         self.last_reward_mean = reward.mean()
         self._reset_envs(done)
@@ -331,6 +333,15 @@ class ReorientEnv:
             self.dexrep.gather_local_geo(self.localgeo())
         else:
             self.dexrep.gather_local_geo(self.localgeo(sc.body_q[:, sc.object_body], sc.object_id))
+
+    def observation_slices(self) -> dict[str, tuple[str, slice]]:
+        """Each feature set's place in the observation: name -> (group, columns); what eval.py --shuffle cuts."""
+        slices = {"prop": ("prop", slice(None))}
+        if self._use_dexrep:
+            s = self.dexrep.surface.shape[1]
+            slices |= {"surface": ("dexrep", slice(0, s)), "occupancy": ("dexrep", slice(s, None)),
+                       "localgeo": ("localgeo", slice(None))}  # fmt: skip
+        return slices
 
     def _observations(self) -> TensorDict:
         """Copies (rsl-rl keeps the previous observation while the next step runs)."""

@@ -57,6 +57,11 @@ def test_observation_groups_shapes_and_layout(env, rng):
     assert set(occ.unique().tolist()) <= {0.0, 1.0} and (occ.sum(1) > 0).all()
     dist = obs["dexrep"][:, 60:80]
     assert (dist >= 0).all() and (dist <= 1).all()
+    # the named feature sets (what eval.py --shuffle cuts) tile the groups exactly
+    slices = env.observation_slices()
+    assert list(slices) == ["prop", "surface", "occupancy", "localgeo"]
+    widths = {k: obs[g][:, cols].shape[1] for k, (g, cols) in slices.items()}
+    assert widths == {"prop": 211, "surface": 80, "occupancy": 1000, "localgeo": 1280}
     assert tuple(reward.shape) == (E,) and done.dtype == torch.bool
     assert set(extras) >= {"time_outs", "log"}
     logged = ("success_rate", "goal_reached_rate", "successes_per_episode", "consecutive_successes", "mean_theta")
@@ -113,6 +118,7 @@ def test_fall_and_timeout_resets(env, rng):
     _, _, done, extras = env.step(torch.zeros(E, 20))
     assert done[0] and not extras["time_outs"][0]
     assert done[1] and extras["time_outs"][1]
+    assert env.last_episode_fell[0] and not env.last_episode_fell[1]  # what eval.py counts as a fall
     # the authors' success rate: a running mean over finished episodes of "reached at least one goal"
     reached = (env.last_episode_goals[done] > 0).float()
     assert env.last_episode_goals[0] == 0 and env.last_episode_goals[1] >= 2

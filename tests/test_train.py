@@ -144,6 +144,23 @@ def test_unknown_task_and_override_are_clear_errors():
         eval_script.main(["--checkpoint", "none.pt", "--video", "--video_envs", "0"])
 
 
+def test_shuffle_gives_each_env_the_previous_envs_features_and_nothing_else(rng):
+    from tensordict import TensorDict
+
+    groups = {"prop": rng.normal(size=(5, 7)), "dexrep": rng.normal(size=(5, 9))}
+    obs = TensorDict({k: torch.tensor(v, dtype=torch.float32) for k, v in groups.items()}, batch_size=[5])
+    before = obs.clone()
+    slices = {"prop": ("prop", slice(None)), "surface": ("dexrep", slice(0, 4)),
+              "occupancy": ("dexrep", slice(4, None))}  # fmt: skip
+    out = eval_script.shuffle_features(obs, eval_script.feature_cuts(slices, ["occupancy"]))
+    e = np.arange(5)
+    np.testing.assert_array_equal(out["dexrep"][:, 4:].numpy(), before["dexrep"][e - 1, 4:].numpy())
+    np.testing.assert_array_equal(out["dexrep"][:, :4].numpy(), before["dexrep"][:, :4].numpy())
+    np.testing.assert_array_equal(out["prop"].numpy(), before["prop"].numpy())
+    with pytest.raises(SystemExit, match="--shuffle localgeo: not in this policy's observation; use some of prop,"):
+        eval_script.feature_cuts(slices, ["surface", "localgeo"])
+
+
 def test_eval_and_curves(trained, tmp_path):
     log_dir, _ = trained
     eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
@@ -155,6 +172,11 @@ def test_eval_and_curves(trained, tmp_path):
     assert 0.0 <= summary["success_rate"] <= 1.0
     # a final-pose success counts as a goal reached; reaching one is at most the goals per episode
     assert summary["success_rate"] <= summary["goal_reached_rate"] <= summary["successes_per_episode"]
+    # 20-step episodes: one that did not fall ran to the timeout (a fall or an unstable reset ends it sooner)
+    rows = result["splits"]["test"]["objects"]
+    assert all(1 <= o["mean_episode_steps"] <= 20 for o in rows)
+    assert all(o["mean_episode_steps"] == 20 for o in rows if o["fall_rate"] == 0)
+    assert result["shuffled"] == [] and result["seed"] == 1000
     # the env is the training one (its encoder, from run_config.json), one episode per object of the split
     assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
