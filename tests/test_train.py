@@ -177,6 +177,10 @@ def test_eval_and_curves(trained, tmp_path):
     assert all(1 <= o["mean_episode_steps"] <= 20 for o in rows)
     assert all(o["mean_episode_steps"] == 20 for o in rows if o["fall_rate"] == 0)
     assert result["shuffled"] == [] and result["seed"] == 1000
+    # observation digests after reset and after steps 1 and 10 (the 20-step episodes end before step 100), per group
+    digests = result["splits"]["test"]["summary"]["obs_sha256"]
+    assert list(digests) == ["0", "1", "10"] and all(set(d) == {"prop", "dexrep", "localgeo"} for d in digests.values())
+    assert digests["0"]["prop"] != digests["1"]["prop"] != digests["10"]["prop"]  # the state moves
     # the env is the training one (its encoder, from run_config.json), one episode per object of the split
     assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
     assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()

@@ -12,12 +12,15 @@ eval.md next to the checkpoint (or to --out); --video adds rollout_<split>.gif: 
 --video_envs envs (one object each), tiled, drawn by MuJoCo's renderer (headless EGL) at real time, the goal shown
 as a translucent green copy of the object. --shuffle FEATURES (some of prop, surface, occupancy, localgeo) is a
 test-time ablation: each env's policy sees those features of the env before it (another object, another episode; the
-same distribution), so the drop in goals and return shows how much the policy relies on them.
+same distribution), so the drop in goals and return shows how much the policy relies on them. eval.json also keeps,
+per split, a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256): where two
+evaluations that should agree part ways.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 from pathlib import Path
@@ -43,6 +46,13 @@ def shuffle_features(obs, cuts: list[tuple[str, slice]]):
         g = obs[group]
         g[:, cols] = g.roll(1, 0)[:, cols]
     return obs
+
+
+def observation_digest(obs) -> dict[str, str]:
+    """SHA-256 (16 hex digits) of each observation group's values: where two evaluations that should agree part ways
+    (a group that differs after reset points at the features, one that agrees at reset and differs later at the
+    rollout)."""
+    return {k: hashlib.sha256(v.detach().cpu().contiguous().numpy().tobytes()).hexdigest()[:16] for k, v in obs.items()}
 
 
 def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
@@ -82,12 +92,15 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     fell = torch.zeros(E, dtype=torch.bool, device=env.device)
     ep_steps = torch.zeros(E, device=env.device)
     obs = env.get_observations()
+    digests = {"0": observation_digest(obs)}  # after reset, then after steps 1, 10 and 100
     tol = env.cfg.reward.success_tolerance
     recorder = RolloutRecorder(env, video_envs) if video is not None else None
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
             actions = policy(shuffle_features(obs, cuts) if cuts else obs)
             obs, reward, done, extras = env.step(actions)
+            if step + 1 in (1, 10, 100):
+                digests[str(step + 1)] = observation_digest(obs)
             live = ~finished
             ep_reward += reward * live
             now = done & live  # this env's (first) episode ends here: the env reports its outcome
@@ -124,7 +137,8 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     summary = {"split": split, "objects": len(names), "episodes": E, "success_rate": float(success.mean()),
                "goal_reached_rate": float((goals > 0).float().mean()), "successes_per_episode": float(goals.mean()),
                "mean_reward": float(ep_reward.mean()), "fall_rate": float(fell.float().mean()),
-               "mean_episode_steps": float(ep_steps.mean()), "success_tolerance": tol}  # fmt: skip
+               "mean_episode_steps": float(ep_steps.mean()), "success_tolerance": tol,
+               "obs_sha256": digests}  # fmt: skip
     return summary, rows
 
 
