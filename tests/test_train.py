@@ -177,6 +177,7 @@ def test_eval_and_curves(trained, tmp_path):
     assert all(1 <= o["mean_episode_steps"] <= 20 for o in rows)
     assert all(o["mean_episode_steps"] == 20 for o in rows if o["fall_rate"] == 0)
     assert result["shuffled"] == [] and result["seed"] == 1000
+    assert result["host"]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     # observation digests after reset and after steps 1 and 10 (the 20-step episodes end before step 100), per group
     digests = result["splits"]["test"]["summary"]["obs_sha256"]
     assert list(digests) == ["0", "1", "10"] and all(set(d) == {"prop", "dexrep", "localgeo"} for d in digests.values())

@@ -12,9 +12,10 @@ eval.md next to the checkpoint (or to --out); --video adds rollout_<split>.gif: 
 --video_envs envs (one object each), tiled, drawn by MuJoCo's renderer (headless EGL) at real time, the goal shown
 as a translucent green copy of the object. --shuffle FEATURES (some of prop, surface, occupancy, localgeo) is a
 test-time ablation: each env's policy sees those features of the env before it (another object, another episode; the
-same distribution), so the drop in goals and return shows how much the policy relies on them. eval.json also keeps,
-per split, a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256): where two
-evaluations that should agree part ways.
+same distribution), so the drop in goals and return shows how much the policy relies on them. eval.json also keeps
+the host (the card, or the CPU model and the instruction set torch dispatches to; library versions) and, per split,
+a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256): where two evaluations
+that should agree part ways.
 """
 
 from __future__ import annotations
@@ -53,6 +54,25 @@ def observation_digest(obs) -> dict[str, str]:
     (a group that differs after reset points at the features, one that agrees at reset and differs later at the
     rollout)."""
     return {k: hashlib.sha256(v.detach().cpu().contiguous().numpy().tobytes()).hexdigest()[:16] for k, v in obs.items()}
+
+
+def host_info(device: str) -> dict:
+    """What an evaluation's floating-point results may depend on besides the code: the card or CPU (torch picks CPU
+    kernels by instruction set) and the library versions."""
+    import platform
+
+    import warp as wp
+
+    if device.startswith("cuda"):
+        where = {"gpu": torch.cuda.get_device_name(device)}
+    else:
+        cpuinfo = Path("/proc/cpuinfo")  # Linux; elsewhere platform's (often empty) name
+        models = [ln.split(":", 1)[1].strip() for ln in cpuinfo.read_text().splitlines()
+                  if ln.startswith("model name")] if cpuinfo.is_file() else []  # fmt: skip
+        where = {"cpu": models[0] if models else platform.processor(),
+                 "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                 "torch_threads": torch.get_num_threads()}  # fmt: skip
+    return {**where, "torch": torch.__version__, "warp": wp.config.version}
 
 
 def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
@@ -166,7 +186,7 @@ def main(argv=None):
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
     shuffle = [n for n in args.shuffle.split(",") if n]
     results = {"checkpoint": str(ckpt), "obs": run_config["obs"], "task": run_config["task"], "seed": args.seed,
-               "overrides": args.set, "shuffled": shuffle, "splits": {}}  # fmt: skip
+               "overrides": args.set, "shuffled": shuffle, "host": host_info(device), "splits": {}}  # fmt: skip
     out = Path(args.out or ckpt.parent)
     out.mkdir(parents=True, exist_ok=True)
     for split in args.splits.split(","):
