@@ -12,10 +12,10 @@ eval.md next to the checkpoint (or to --out); --video adds rollout_<split>.gif: 
 --video_envs envs (one object each), tiled, drawn by MuJoCo's renderer (headless EGL) at real time, the goal shown
 as a translucent green copy of the object. --shuffle FEATURES (some of prop, surface, occupancy, localgeo) is a
 test-time ablation: each env's policy sees those features of the env before it (another object, another episode; the
-same distribution), so the drop in goals and return shows how much the policy relies on them. eval.json also keeps
-the host (the card, or the CPU model and the instruction set torch dispatches to; library versions) and, per split,
-a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256): where two evaluations
-that should agree part ways.
+same distribution), so the drop in return and the rise in falls show how much the policy relies on them. eval.json
+also keeps the host (the card, or the CPU model and the instruction set torch dispatches to; library versions) and,
+per split, a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256): where two
+evaluations that should agree part ways.
 """
 
 from __future__ import annotations
