@@ -142,6 +142,8 @@ def test_unknown_task_and_override_are_clear_errors():
         run.main(["--task", "reorient", "--device", "cpu", "--video", "--video_length", "3000"])
     with pytest.raises(SystemExit, match="--video_envs 0: the video needs at least one env"):
         eval_script.main(["--checkpoint", "none.pt", "--video", "--video_envs", "0"])
+    with pytest.raises(SystemExit, match="--shuffle localgoe: unknown; use some of prop,surface,occupancy,localgeo"):
+        eval_script.main(["--checkpoint", "none.pt", "--shuffle", "surface,localgoe"])
 
 
 def test_shuffle_gives_each_env_the_previous_envs_features_and_nothing_else(rng):

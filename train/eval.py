@@ -31,6 +31,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
 
+FEATURE_SETS = ("prop", "surface", "occupancy", "localgeo")  # ReorientEnv.observation_slices() of a DexRep policy
+
 
 def feature_cuts(slices: dict[str, tuple[str, slice]], names: list[str]) -> list[tuple[str, slice]]:
     unknown = [n for n in names if n not in slices]
@@ -45,7 +47,7 @@ def shuffle_features(obs, cuts: list[tuple[str, slice]]):
     object; a fixed shift (not a fresh permutation per step) keeps what the policy sees a coherent episode."""
     for group, cols in cuts:
         g = obs[group]
-        g[:, cols] = g.roll(1, 0)[:, cols]
+        g[:, cols] = g[:, cols].roll(1, 0)
     return obs
 
 
@@ -117,7 +119,7 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
     recorder = RolloutRecorder(env, video_envs) if video is not None else None
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
-            actions = policy(shuffle_features(obs, cuts) if cuts else obs)
+            actions = policy(shuffle_features(obs, cuts))
             obs, reward, done, extras = env.step(actions)
             if step + 1 in (1, 10, 100):
                 digests[str(step + 1)] = observation_digest(obs)
@@ -174,8 +176,12 @@ def main(argv=None):
     ap.add_argument("--video", action="store_true", help="also write rollout_<split>.gif (300 steps)")
     ap.add_argument("--video_envs", type=int, default=1, help="envs in the video, tiled (one object each)")
     ap.add_argument("--shuffle", default="", help="features each env takes from the env before it (ablation): "
-                    "some of prop,surface,occupancy,localgeo")  # fmt: skip
+                    f"some of {','.join(FEATURE_SETS)}")  # fmt: skip
     args = ap.parse_args(argv)
+    shuffle = [n for n in args.shuffle.split(",") if n]
+    unknown = [n for n in shuffle if n not in FEATURE_SETS]
+    if unknown:  # before the env is built (minutes); whether this policy's observation has them is checked there
+        raise SystemExit(f"--shuffle {','.join(unknown)}: unknown; use some of {','.join(FEATURE_SETS)}")
     if args.video_envs < 1:
         raise SystemExit(f"--video_envs {args.video_envs}: the video needs at least one env")
     ckpt = Path(args.checkpoint)
@@ -184,7 +190,6 @@ def main(argv=None):
         raise SystemExit(f"--checkpoint {ckpt}: need the checkpoint and its run_config.json beside it")
     run_config = json.loads(cfg_path.read_text())
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
-    shuffle = [n for n in args.shuffle.split(",") if n]
     results = {"checkpoint": str(ckpt), "obs": run_config["obs"], "task": run_config["task"], "seed": args.seed,
                "overrides": args.set, "shuffled": shuffle, "host": host_info(device), "splits": {}}  # fmt: skip
     out = Path(args.out or ckpt.parent)
