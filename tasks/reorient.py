@@ -31,6 +31,7 @@ OBS_PRESETS = {
 }
 ROTATION_SAMPLERS = {"uniform": quat.random_quat, "authors": quat.random_quat_xy}
 FINGERTIPS = ("ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal")
+FEATURE_SETS = ("prop", "surface", "occupancy", "localgeo")  # observation_slices() of a DexRep policy, in order
 
 
 @dataclasses.dataclass

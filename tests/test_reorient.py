@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from dexrep_warp import localgeo as lg
 from dexrep_warp import quat
-from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
+from dexrep_warp.tasks.reorient import FEATURE_SETS, ReorientEnv, ReorientEnvCfg
 from dexrep_warp.tasks.scene import SceneCfg
 
 OBJECTS = ("009_gelatin_box", "013_apple")  # 1 and 9 convex parts: the worlds differ in mesh-geom count
@@ -60,6 +60,7 @@ def test_observation_groups_shapes_and_layout(env, rng):
     # the named feature sets (what eval.py --shuffle cuts) tile the groups exactly
     slices = env.observation_slices()
     assert list(slices) == ["prop", "surface", "occupancy", "localgeo"]
+    assert tuple(slices) == FEATURE_SETS  # eval.py checks --shuffle names against it before building an env
     widths = {k: obs[g][:, cols].shape[1] for k, (g, cols) in slices.items()}
     assert widths == {"prop": 211, "surface": 80, "occupancy": 1000, "localgeo": 1280}
     assert tuple(reward.shape) == (E,) and done.dtype == torch.bool

@@ -31,8 +31,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
 
-FEATURE_SETS = ("prop", "surface", "occupancy", "localgeo")  # ReorientEnv.observation_slices() of a DexRep policy
-
 
 def feature_cuts(slices: dict[str, tuple[str, slice]], names: list[str]) -> list[tuple[str, slice]]:
     unknown = [n for n in names if n not in slices]
@@ -165,6 +163,8 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
 
 
 def main(argv=None):
+    from dexrep_warp.tasks.reorient import FEATURE_SETS  # what --shuffle may name
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--episodes_per_object", type=int, default=10)
