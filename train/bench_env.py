@@ -13,6 +13,9 @@ Per env count, in one process on one card (CUDA events, median of --reps control
   env[per_step bf16]  the full env step with the authors' per-step Local-Geo encoder (bf16 autocast)
   env[step graph], env+policy[step graph] (GPU) the same with the whole control step as one CUDA graph
              (ReorientEnvCfg.step_graph)
+  physics[in torch graph] (GPU) the physics alone, captured into a torch CUDA graph as the step graph captures it
+  physics[after the env steps]  Newton's graph again, in the state the env steps left: the control for the one above
+After each stage the mean solver iterations and contacts per world (the physics' cost depends on the state).
 the per-part breakdown of the env step (breakdown_env_step) and the peak GPU memory. Writes bench_env.json
 (records: name, card, commit, envs, value, unit) and .md.
 """
@@ -227,9 +230,16 @@ def main(argv=None):
             rate = E / (ms * 1e-3)
             results[name] = ms
             rows.append((E, name, ms, rate))
-            print(f"[{E} envs] {name:20s} {ms:8.3f} ms/step  {rate:12,.0f} env-steps/s", flush=True)
+            # the physics' cost depends on the state (contacts, solver iterations to converge): what it was at the
+            # end of the stage, so that stages timed in different states are not mistaken for different code
+            niter = float(sc.solver.mjw_data.solver_niter.numpy().mean())
+            contacts = float(sc.solver.mjw_data.nacon.numpy()[0]) / E
+            print(f"[{E} envs] {name:20s} {ms:8.3f} ms/step  {rate:12,.0f} env-steps/s  "
+                  f"(then {niter:.1f} solver iterations, {contacts:.1f} contacts per world)", flush=True)  # fmt: skip
             record(f"env_step_ms[{name}]", E, ms, "ms")
             record(f"env_steps_per_s[{name}]", E, rate, "env-steps/s")
+            record(f"solver_iterations[{name}]", E, niter, "iterations (mean over worlds, last substep)")
+            record(f"contacts_per_world[{name}]", E, contacts, "contacts")
             (out / "bench_env.json").write_text(json.dumps(records, indent=1))
 
         raw_graphs = {}  # captured on the first (warm-up) call, inside the timed stage's error handling
@@ -327,6 +337,9 @@ def main(argv=None):
                 outer["graph"].replay()
 
             stage("physics[in torch graph]", physics_in_torch_graph)
+        # Newton's graph again, now in the state the env steps left (objects in and out of the hand) rather than the
+        # freshly built one "physics" ran in: the fair control for physics[in torch graph]
+        stage("physics[after the env steps]", physics)
         peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
         if "physics" in results and "env" in results:
