@@ -70,9 +70,10 @@ def test_bench_env_runs_every_stage(tmp_path):
               "env[per_step bf16]", "physics[after the env steps]")  # fmt: skip
     for stage in stages:
         assert r[f"env_step_ms[{stage}]"]["value"] > 0, stage
-        # the solver state after each stage: iterations within the model's cap (100), contacts counted per world
+        # the solver state after each stage: iterations within the model's cap (100)
         assert 0 <= r[f"solver_iterations[{stage}]"]["value"] <= 100, stage
-        assert r[f"contacts_per_world[{stage}]"]["value"] >= 0, stage
+    # and contacts: the objects spawn on the palm, so some stage ends with objects touching the hand
+    assert max(r[f"contacts_per_world[{stage}]"]["value"] for stage in stages) > 0
     assert r["env_vs_physics_throughput"]["value"] > 0
     # the per-part breakdown of an env step covers the step: each part took time, and together no more than it
     parts = {n[len("env_step_part_ms[") : -1]: v["value"] for n, v in r.items() if n.startswith("env_step_part_ms[")}
