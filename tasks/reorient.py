@@ -130,6 +130,7 @@ class ReorientEnv:
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
         episode_stats = ("success_rate", "goal_reached_rate", "successes_per_episode", "fall_rate")
         self._episode_stats = {k: torch.zeros((), device=dev) for k in episode_stats}
+        self._episodes_seen = torch.zeros((), device=dev)  # finished episodes counted in _episode_stats so far
         self._step_count = 0
         self._step_graph, self._graph_warm, self._capturing = None, False, False  # cfg.step_graph
         self.last_log: dict[str, torch.Tensor] = {}
@@ -284,11 +285,14 @@ class ReorientEnv:
 
     def _log(self, r: dict, done, fell, unstable) -> dict[str, torch.Tensor]:
         """extras["log"]: per-episode metrics as running means over about num_envs recent episodes (device-only:
-        no branch on whether any episode ended this step; rsl-rl averages every step's value over the iteration)."""
+        no branch on whether any episode ended this step; rsl-rl averages every step's value over the iteration).
+        Until num_envs episodes have finished it is the plain mean of all of them, so a fresh or resumed run logs
+        its first episodes as they are instead of a curve that climbs from zero."""
         stable = ~unstable
         finished = done.float()
         n_done = finished.sum()
-        w = n_done / (n_done + self.num_envs)
+        w = n_done / (n_done + self._episodes_seen.clamp(max=self.num_envs)).clamp(min=1.0)
+        self._episodes_seen += n_done
         episode = {
             "success_rate": self.last_episode_success.float(),
             # the authors' code's success rate (its `successes` flag): the episode reached at least one goal

@@ -116,6 +116,7 @@ def test_fall_and_timeout_resets(env, rng):
     env.episode_length_buf[1] = env.max_episode_length - 1  # env 1: last step of its episode
     env.successes[:2] = torch.tensor([0.0, 2.0])  # env 0 reached no goal, env 1 two
     before = env._episode_stats["goal_reached_rate"].clone()
+    seen_before = float(env._episodes_seen)
     _, _, done, extras = env.step(torch.zeros(E, 20))
     assert done[0] and not extras["time_outs"][0]
     assert done[1] and extras["time_outs"][1]
@@ -124,12 +125,28 @@ def test_fall_and_timeout_resets(env, rng):
     reached = (env.last_episode_goals[done] > 0).float()
     assert env.last_episode_goals[0] == 0 and env.last_episode_goals[1] >= 2
     n = float(done.sum())
-    expected = before + n / (n + E) * (reached.mean() - before)
+    expected = before + n / (n + min(seen_before, E)) * (reached.mean() - before)
     assert float(extras["log"]["goal_reached_rate"]) == pytest.approx(float(expected))
     assert env.episode_length_buf[0] == 0 and env.episode_length_buf[1] == 0
     spawn = torch.tensor(sc.spawn_pos, dtype=torch.float32)
     for e in (0, 1):  # re-spawned above the palm
         assert (sc.body_q[e, sc.object_body, :3] - spawn).abs().max() <= env.cfg.reset_position_noise + 1e-5
+
+
+def test_first_finished_episodes_are_logged_as_they_are(env):
+    # as at the start of a run or a resume: no episode counted yet
+    env._episodes_seen.zero_()
+    for v in env._episode_stats.values():
+        v.zero_()
+    env.episode_length_buf[1] = env.max_episode_length - 1
+    env.successes[1] = 2.0
+    _, _, done, extras = env.step(torch.zeros(E, 20))
+    assert done[1]
+    reached = (env.last_episode_goals[done] > 0).float().mean()
+    assert reached > 0
+    # the mean of the episodes that finished, not a running mean pulled towards its zero start
+    assert float(extras["log"]["goal_reached_rate"]) == pytest.approx(float(reached))
+    assert float(env._episodes_seen) == float(done.sum())
 
 
 def test_object_dropped_beside_the_palm_ends_the_episode(env):

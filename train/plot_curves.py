@@ -22,20 +22,33 @@ TAGS = {
 }
 
 
-def read_run(log_dir: Path) -> dict[str, tuple[list[float], list[float]]]:
-    """{label: (env steps, values)} for the TAGS present in a run's event files."""
+def read_run(log_dir: Path) -> tuple[dict[str, tuple[list[int], list[float]]], list[int]]:
+    """({label: (env steps, values)} for the TAGS present in a run's event files, env steps where it was resumed).
+
+    A resumed run writes a new event file; where it begins is marked on the plot, since rsl-rl's return buffer
+    starts empty there and, from a slim checkpoint, Adam's moments start afresh."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    acc = EventAccumulator(str(log_dir), size_guidance={"scalars": 0})
-    acc.Reload()
     config = json.loads((log_dir / "run_config.json").read_text())
     per_iteration = config["env"]["num_envs"] * config["train"]["num_steps_per_env"]
-    out = {}
-    for label, tag in TAGS.items():
-        if tag in acc.Tags().get("scalars", []):
-            events = acc.Scalars(tag)
-            out[label] = ([(e.step + 1) * per_iteration for e in events], [e.value for e in events])
-    return out
+    points: dict[str, dict[int, float]] = {}
+    starts = []
+    # events.out.tfevents.<unix time>.<host>...: in the order they were written
+    for f in sorted(log_dir.glob("events.out.tfevents.*"), key=lambda f: int(f.name.split(".")[3])):
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        steps = []
+        for label, tag in TAGS.items():
+            if tag in acc.Tags().get("scalars", []):
+                for e in acc.Scalars(tag):
+                    points.setdefault(label, {})[e.step] = e.value
+                    steps.append(e.step)
+        if steps:
+            starts.append(min(steps))
+    curves = {
+        label: ([(s + 1) * per_iteration for s in sorted(v)], [v[s] for s in sorted(v)]) for label, v in points.items()
+    }
+    return curves, [(s + 1) * per_iteration for s in starts[1:]]
 
 
 def main(argv=None):
@@ -58,12 +71,18 @@ def main(argv=None):
     for d in dirs:
         # runs of one name from different folders (train/runs/reorient_old_floor/dexrep_seed0, ...) keep the parent
         label_of_run = d.name if names.count(d.name) == 1 else f"{d.parent.name}/{d.name}"
-        curves = read_run(d)
+        curves, resumed_at = read_run(d)
+        if args.max_env_steps is not None:
+            resumed_at = [x for x in resumed_at if x <= args.max_env_steps]
         for ax, label in zip(axes, TAGS):
             if label in curves:
                 steps, values = curves[label]
                 n = len(steps) if args.max_env_steps is None else sum(x <= args.max_env_steps for x in steps)
-                ax.plot(steps[:n], values[:n], label=label_of_run)
+                (line,) = ax.plot(steps[:n], values[:n], label=label_of_run)
+                for i, x in enumerate(resumed_at):
+                    ax.axvline(
+                        x, color=line.get_color(), ls=":", lw=1, label=f"{label_of_run} resumed" if i == 0 else None
+                    )
     for ax, label in zip(axes, TAGS):
         ax.set_xlabel("env steps")
         ax.set_title(label)
