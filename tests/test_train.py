@@ -78,19 +78,20 @@ def test_resume_from_a_slim_copy(trained, tmp_path, capsys):
     for key in ("actor_state_dict", "critic_state_dict"):
         assert all(torch.equal(full[key][k], slim[key][k]) for k in full[key])
     assert (tmp_path / "slim" / "run_config.json").is_file() and list((tmp_path / "slim").glob("events.out.*"))
-    curves_before, resumes_before = plot_curves.read_run(tmp_path / "slim")
+    _, resumes_before = plot_curves.read_run(tmp_path / "slim")
     resume = str(tmp_path / "slim" / "model_1.pt")
     run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
               f"localgeo_encoder='{encoder}'", "--max_iterations", "3", "--resume", resume,
               "--log_dir", str(tmp_path / "slim")])  # fmt: skip
     assert "Adam starts afresh" in capsys.readouterr().out
     assert (tmp_path / "slim" / "model_2.pt").is_file()
-    # the continued curve: one more resume, marked at its first point after the copied ones
+    # the continued curve, one point per iteration, and one more resume, marked at iteration 2 (after model_1)
+    cfg = json.loads((tmp_path / "slim" / "run_config.json").read_text())
+    per_iteration = cfg["env"]["num_envs"] * cfg["train"]["num_steps_per_env"]
     curves, resumes = plot_curves.read_run(tmp_path / "slim")
-    theta = "mean rotation distance to goal (rad)"  # logged every iteration (no episode need end)
-    steps, last_copied = curves[theta][0], curves_before[theta][0][-1]
-    assert steps == sorted(set(steps)) and steps[-1] > last_copied
-    assert resumes[:-1] == resumes_before and resumes[-1] == min(x for x in steps if x > last_copied)
+    steps = curves["mean rotation distance to goal (rad)"][0]  # logged every iteration (no episode need end)
+    assert steps == [per_iteration * (i + 1) for i in range(3)]
+    assert resumes[:-1] == resumes_before and resumes[-1] == 3 * per_iteration
     # keeping the continued run again replaces the earlier copy
     slim_checkpoint.main([str(tmp_path / "slim" / "model_2.pt"), str(tmp_path / "kept")])
     slim_checkpoint.main([str(log_dir / "model_1.pt"), str(tmp_path / "kept")])
