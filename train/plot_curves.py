@@ -1,5 +1,6 @@
 """Training curves from rsl-rl TensorBoard logs vs env steps, one line per run: goal-reached and final-pose success
-rates, episode return, goals reached per episode, rotation distance and fall rate.
+rates, episode return, goals reached per episode, rotation distance and fall rate; a dotted line in the run's colour
+marks each point where it was resumed.
 
 python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
 """
