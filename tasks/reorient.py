@@ -130,7 +130,7 @@ class ReorientEnv:
         self._unstable_total = torch.zeros((), dtype=torch.long, device=dev)
         episode_stats = ("success_rate", "goal_reached_rate", "successes_per_episode", "fall_rate")
         self._episode_stats = {k: torch.zeros((), device=dev) for k in episode_stats}
-        self._episodes_seen = torch.zeros((), device=dev)  # finished episodes counted in _episode_stats so far
+        self._episodes_seen = torch.zeros((), device=dev)  # finished episodes in _episode_stats, up to num_envs
         self._step_count = 0
         self._step_graph, self._graph_warm, self._capturing = None, False, False  # cfg.step_graph
         self.last_log: dict[str, torch.Tensor] = {}
@@ -291,8 +291,8 @@ class ReorientEnv:
         stable = ~unstable
         finished = done.float()
         n_done = finished.sum()
-        w = n_done / (n_done + self._episodes_seen.clamp(max=self.num_envs)).clamp(min=1.0)
-        self._episodes_seen += n_done
+        w = n_done / (n_done + self._episodes_seen).clamp(min=1.0)
+        self._episodes_seen.add_(n_done).clamp_(max=self.num_envs)
         episode = {
             "success_rate": self.last_episode_success.float(),
             # the authors' code's success rate (its `successes` flag): the episode reached at least one goal
