@@ -26,8 +26,9 @@ TAGS = {
 def read_run(log_dir: Path) -> tuple[dict[str, tuple[list[int], list[float]]], list[int]]:
     """({label: (env steps, values)} for the TAGS present in a run's event files, env steps where it was resumed).
 
-    A resumed run writes a new event file; where it begins is marked on the plot, since rsl-rl's return buffer
-    starts empty there and, from a slim checkpoint, Adam's moments start afresh."""
+    A resumed run writes a new event file; where it begins is marked on the plot, since the episode statistics dip
+    there for about 150 iterations: the first episodes to end are the ones cut short by the random start of each
+    env's episode or by a fall (docs/results.md, session 34)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     config = json.loads((log_dir / "run_config.json").read_text())
