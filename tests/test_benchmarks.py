@@ -67,11 +67,13 @@ def test_bench_env_runs_every_stage(tmp_path):
     assert not [n for n in r if n.startswith("failed")]
     stages = ("mjwarp", "mjwarp[no rne]", "physics", "env", "env[scan search]", "env[objects fixed]",
               "redraw_objects[row copy]", "notify_model_changed[set_const]", "env+policy",
-              "env[per_step bf16]", "physics[after the env steps]")  # fmt: skip
+              "env[per_step bf16]", "physics[last]")  # fmt: skip
     for stage in stages:
         assert r[f"env_step_ms[{stage}]"]["value"] > 0, stage
         # the solver state after each stage: iterations within the model's cap (100)
         assert 0 <= r[f"solver_iterations[{stage}]"]["value"] <= 100, stage
+    # every stage starts from the settled state (env steps with resets), recorded as the other stages' states are
+    assert 0 <= r["solver_iterations[settled]"]["value"] <= 100
     # and contacts: the objects spawn on the palm, so some stage ends with objects touching the hand
     assert max(r[f"contacts_per_world[{stage}]"]["value"] for stage in stages) > 0
     assert r["env_vs_physics_throughput"]["value"] > 0

@@ -2,7 +2,10 @@
 
     python train/bench_env.py --num_envs 1024,4096,8192 --out $OUT
 
-Per env count, in one process on one card (CUDA events, median of --reps control steps after warm-up):
+Per env count, in one process on one card (CUDA events, median of --reps control steps after warm-up). Every stage
+runs in the state that --settle_steps env steps with random actions (resets included) leave, since the physics' cost
+depends on it (docs/benchmarks.md, session 33: 6.0 contacts per world after env steps against 4.1 on the freshly
+built scene, +20 % physics time):
   mjwarp     raw mujoco_warp.step on the scene's own Model/Data, `substeps` per control step, the post-constraint
              RNE (fingertip forces) on the last one as in the env (the floor); mjwarp[no rne] without it
   physics    Newton SolverMuJoCo, the env's CUDA graph (targets -> substeps)
@@ -14,7 +17,7 @@ Per env count, in one process on one card (CUDA events, median of --reps control
   env[step graph], env+policy[step graph] (GPU) the same with the whole control step as one CUDA graph
              (ReorientEnvCfg.step_graph)
   physics[in torch graph] (GPU) the physics alone, captured into a torch CUDA graph as the step graph captures it
-  physics[after the env steps]  Newton's graph again, in the state the env steps left: the control for the one above
+  physics[last]  Newton's graph again at the end: how far the state drifted over the stages
 After each stage the mean solver iterations and contacts per world (the physics' cost depends on the state).
 the per-part breakdown of the env step (breakdown_env_step) and the peak GPU memory. Writes bench_env.json
 (records: name, card, commit, envs, value, unit) and .md.
@@ -152,13 +155,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--num_envs", default="1024,4096,8192")
     ap.add_argument("--reps", type=int, default=50)
+    ap.add_argument("--settle_steps", type=int, default=300, help="env steps before the first stage (the state)")
     ap.add_argument("--encoder", default=None, help="Local-Geo weights (default: shipped, else random init)")
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     args = ap.parse_args(argv)
     if not ON_GPU:  # a dry run of every stage, so that the GPU call does not find the bugs
         print("bench_env: no GPU -- a small CPU dry run (4 envs, 4 objects, 3 reps); not the benchmark.")
-        args.num_envs, args.reps = "4", 3
+        args.num_envs, args.reps, args.settle_steps = "4", 3, 5
     import mujoco_warp as mjw
     import newton
 
@@ -206,6 +210,10 @@ def main(argv=None):
         def random_actions():
             actions.uniform_(-1.0, 1.0, generator=gen)
 
+        def env_step():
+            random_actions()
+            env.step(actions)
+
         # raw mujoco_warp on the same Model/Data, captured like the env's physics
         m, d = sc.solver.mjw_model, sc.solver.mjw_data
 
@@ -216,6 +224,21 @@ def main(argv=None):
                 mjw.step(m, d)
 
         results = {}
+
+        def solver_state() -> tuple[float, float]:
+            """Mean solver iterations over worlds (last substep) and contacts per world, now."""
+            return float(sc.solver.mjw_data.solver_niter.numpy().mean()), float(sc.solver.mjw_data.nacon.numpy()[0]) / E
+
+        env.reset()
+        t0 = time.time()
+        for _ in range(args.settle_steps):
+            env_step()
+        wp.synchronize()
+        niter, contacts = solver_state()
+        print(f"[{E} envs] settled: {args.settle_steps} env steps with random actions in {time.time() - t0:.0f} s "
+              f"(then {niter:.1f} solver iterations, {contacts:.1f} contacts per world)", flush=True)  # fmt: skip
+        record("solver_iterations[settled]", E, niter, "iterations (mean over worlds, last substep)")
+        record("contacts_per_world[settled]", E, contacts, "contacts")
 
         def stage(name, fn, reps=args.reps):
             """Time one stage and report it at once, so that a later stage's failure keeps the earlier figures."""
@@ -232,8 +255,7 @@ def main(argv=None):
             rows.append((E, name, ms, rate))
             # the physics' cost depends on the state (contacts, solver iterations to converge): what it was at the
             # end of the stage, so that stages timed in different states are not mistaken for different code
-            niter = float(sc.solver.mjw_data.solver_niter.numpy().mean())
-            contacts = float(sc.solver.mjw_data.nacon.numpy()[0]) / E
+            niter, contacts = solver_state()
             print(f"[{E} envs] {name:20s} {ms:8.3f} ms/step  {rate:12,.0f} env-steps/s  "
                   f"(then {niter:.1f} solver iterations, {contacts:.1f} contacts per world)", flush=True)  # fmt: skip
             record(f"env_step_ms[{name}]", E, ms, "ms")
@@ -266,12 +288,6 @@ def main(argv=None):
             sc.simulate()
 
         stage("physics", physics)
-        env.reset()
-
-        def env_step():
-            random_actions()
-            env.step(actions)
-
         stage("env", env_step)
         # the same step with the plain scan instead of the default search (same features, other kernel)
         default_dexrep = env.dexrep
@@ -337,9 +353,9 @@ def main(argv=None):
                 outer["graph"].replay()
 
             stage("physics[in torch graph]", physics_in_torch_graph)
-        # Newton's graph again, now in the state the env steps left (objects in and out of the hand) rather than the
-        # freshly built one "physics" ran in: the fair control for physics[in torch graph]
-        stage("physics[after the env steps]", physics)
+        # Newton's graph again: against the first "physics", how far the state drifted over the stages (the physics
+        # alone and the raw stages do not reset what falls)
+        stage("physics[last]", physics)
         peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
         if "physics" in results and "env" in results:
