@@ -72,7 +72,7 @@ def test_bench_env_runs_every_stage(tmp_path):
         assert r[f"env_step_ms[{stage}]"]["value"] > 0, stage
         # the solver state after each stage: iterations within the model's cap (100)
         assert 0 <= r[f"solver_iterations[{stage}]"]["value"] <= 100, stage
-    # every stage starts from the settled state (env steps with resets), recorded as the other stages' states are
+    # the state the stages start from (after the settling env steps) is recorded like each stage's end state
     assert 0 <= r["solver_iterations[settled]"]["value"] <= 100
     # and contacts: the objects spawn on the palm, so some stage ends with objects touching the hand
     assert max(r[f"contacts_per_world[{stage}]"]["value"] for stage in stages) > 0
