@@ -18,8 +18,8 @@ built scene, +20 % physics time):
              (ReorientEnvCfg.step_graph)
   physics[in torch graph] (GPU) the physics alone, captured into a torch CUDA graph as the step graph captures it
   physics[last]  Newton's graph again at the end: how far the state drifted over the stages
-After each stage the mean solver iterations and contacts per world (the physics' cost depends on the state).
-the per-part breakdown of the env step (breakdown_env_step) and the peak GPU memory. Writes bench_env.json
+After each stage the mean solver iterations and contacts per world; then the per-part breakdown of the env step
+(breakdown_env_step) and the peak GPU memory. Writes bench_env.json
 (records: name, card, commit, envs, value, unit) and .md.
 """
 
