@@ -171,7 +171,7 @@ def test_shuffle_gives_each_env_the_previous_envs_features_and_nothing_else(rng)
         eval_script.feature_cuts(slices, ["surface", "localgeo"])
 
 
-def test_eval_and_curves(trained, tmp_path):
+def test_eval_and_curves(trained, tmp_path, capsys):
     log_dir, _ = trained
     eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
                       "--device", "cpu", "--out", str(tmp_path), "--video", "--video_envs", "2",
@@ -205,5 +205,23 @@ def test_eval_and_curves(trained, tmp_path):
     assert ((g > r + 40) & (g > b + 40)).sum() > 200  # the goal
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])
     assert (tmp_path / "curves.png").stat().st_size > 1000
-    with pytest.raises(SystemExit, match="--max_env_steps 0: give a positive number of env steps"):
-        plot_curves.main([str(log_dir), "--max_env_steps", "0"])
+    with pytest.raises(SystemExit, match="--max_x 0: give a positive number of env steps or minutes"):
+        plot_curves.main([str(log_dir), "--max_x", "0"])
+    # the table at budgets: the mean of the points up to each, "–" past the run's end
+    cfg = json.loads((log_dir / "run_config.json").read_text())
+    per_iteration = cfg["env"]["num_envs"] * cfg["train"]["num_steps_per_env"]
+    curves, _ = plot_curves.read_run(log_dir)
+    steps, theta = curves["mean rotation distance to goal (rad)"]
+    assert steps == [per_iteration, 2 * per_iteration]
+    capsys.readouterr()
+    plot_curves.main([str(log_dir), "--out", str(tmp_path / "c.png"), "--at", f"{per_iteration / 1e6},1e6"])
+    table = [r for r in capsys.readouterr().out.splitlines() if r.startswith("|")]
+    rows = [r.strip("| ").split(" | ") for r in table[2:]]  # after the header and its rule
+    column = 2 + list(plot_curves.TAGS).index("mean rotation distance to goal (rad)")
+    assert [r[1] for r in rows] == [f"{per_iteration / 1e6:g}", "1e+06"]
+    assert float(rows[0][column]) == pytest.approx(theta[0], abs=5e-4)  # one point up to the first budget
+    assert rows[1][2:] == ["–"] * len(plot_curves.TAGS)  # the run never got that far
+    # minutes: training wall-clock from the first logged iteration, so it starts at 0 and grows
+    minutes, _ = plot_curves.read_run(log_dir, "minutes")
+    xs = minutes["mean rotation distance to goal (rad)"][0]
+    assert xs[0] == 0.0 and xs[1] > 0.0

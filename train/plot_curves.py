@@ -1,8 +1,10 @@
-"""Training curves from rsl-rl TensorBoard logs vs env steps, one line per run: goal-reached and final-pose success
-rates, episode return, goals reached per episode, rotation distance and fall rate; a dotted line in the run's colour
-marks each point where it was resumed.
+"""Training curves from rsl-rl TensorBoard logs vs env steps (or training minutes), one line per run: goal-reached
+and final-pose success rates, episode return, goals reached per episode, rotation distance and fall rate; a dotted
+line in the run's colour marks each point where it was resumed. With --at, also a table of each run's curves at
+those budgets, each value the mean of the last 50 logged iterations up to there (as docs/results.md reports them).
 
 python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
+python train/plot_curves.py RUN_A RUN_B --x minutes --at 7,14 --out cmp.png   # equal wall-clock budgets
 """
 
 from __future__ import annotations
@@ -23,44 +25,93 @@ TAGS = {
 }
 
 
-def read_run(log_dir: Path) -> tuple[dict[str, tuple[list[int], list[float]]], list[int]]:
-    """({label: (env steps, values)} for the TAGS present in a run's event files, env steps where it was resumed).
+def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[float], list[float]]], list[float]]:
+    """({label: (xs, values)} for the TAGS present in a run's event files, xs where it was resumed).
+
+    x is "env_steps" or "minutes": training wall-clock, each resumed segment timed from its first logged iteration
+    (so the env build and the gaps between sessions are left out) and the segments joined end to end.
 
     A resumed run writes a new event file; where it begins is marked on the plot, since the episode statistics dip
     there for about 150 iterations: the first episodes to end are the ones cut short by the random start of each
     env's episode or by a fall (docs/results.md, session 34)."""
+    if x not in ("env_steps", "minutes"):
+        raise ValueError(f"x={x!r}: use 'env_steps' or 'minutes'")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     config = json.loads((log_dir / "run_config.json").read_text())
     per_iteration = config["env"]["num_envs"] * config["train"]["num_steps_per_env"]
     points: dict[str, dict[int, float]] = {}
+    wall: dict[int, float] = {}  # iteration -> seconds of training before it was logged
     starts = []
+    trained_s = 0.0  # in the segments before this event file
     # events.out.tfevents.<unix time>.<host>...: in the order they were written
     for f in sorted(log_dir.glob("events.out.tfevents.*"), key=lambda f: int(f.name.split(".")[3])):
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
         acc.Reload()
-        steps = []
+        steps, times = [], {}
         for label, tag in TAGS.items():
             if tag in acc.Tags().get("scalars", []):
                 for e in acc.Scalars(tag):
                     points.setdefault(label, {})[e.step] = e.value
                     steps.append(e.step)
+                    times[e.step] = e.wall_time
         if steps:
             starts.append(min(steps))
-    curves = {
-        label: ([(s + 1) * per_iteration for s in sorted(v)], [v[s] for s in sorted(v)]) for label, v in points.items()
-    }
-    return curves, [(s + 1) * per_iteration for s in starts[1:]]
+            t0 = times[min(times)]
+            wall |= {i: trained_s + t - t0 for i, t in times.items()}
+            trained_s = max(wall.values())
+
+    def to_x(iteration: int) -> float:
+        return float((iteration + 1) * per_iteration) if x == "env_steps" else wall[iteration] / 60.0
+
+    curves = {label: ([to_x(i) for i in sorted(v)], [v[i] for i in sorted(v)]) for label, v in points.items()}
+    return curves, [to_x(i) for i in starts[1:]]
+
+
+def table_at(runs: dict[str, dict], budgets: list[float], x: str, window: int = 50) -> str:
+    """Markdown: per run and budget, each curve's mean over the last `window` logged points up to the budget."""
+    unit = "M env-steps" if x == "env_steps" else "min"
+    scale = 1e6 if x == "env_steps" else 1.0
+    labels = list(TAGS)
+    lines = [f"| run | at ({unit}) | " + " | ".join(labels) + " |", "|---|---:|" + "---:|" * len(labels)]
+    for name, curves in runs.items():
+        for b in budgets:
+            cells = []
+            limit = b * scale * (1 + 1e-9)  # round-off: a budget of exactly N iterations takes the Nth
+            for label in labels:
+                xs, values = curves.get(label, ([], []))
+                upto = [v for xv, v in zip(xs, values) if xv <= limit][-window:]
+                reached = bool(xs) and xs[-1] * (1 + 1e-9) >= b * scale
+                cells.append(f"{sum(upto) / len(upto):.3f}" if upto and reached else "–")
+            lines.append(f"| {name} | {b:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("log_dirs", nargs="+")
     ap.add_argument("--out", default="curves.png")
-    ap.add_argument("--max_env_steps", type=float, default=None, help="plot up to this many env steps (equal budgets)")
+    ap.add_argument(
+        "--x",
+        choices=("env_steps", "minutes"),
+        default="env_steps",
+        help="x axis: env steps, or minutes of training (wall-clock, resumed segments joined)",
+    )
+    ap.add_argument(
+        "--max_x", type=float, default=None, help="plot up to this many env steps or minutes (equal budgets)"
+    )
+    ap.add_argument(
+        "--at",
+        default=None,
+        help="also print a table at these budgets, comma-separated: millions of env steps, or minutes",
+    )
     args = ap.parse_args(argv)
-    if args.max_env_steps is not None and args.max_env_steps <= 0:
-        raise SystemExit(f"--max_env_steps {args.max_env_steps:g}: give a positive number of env steps")
+    if args.max_x is not None and args.max_x <= 0:
+        raise SystemExit(f"--max_x {args.max_x:g}: give a positive number of env steps or minutes")
+    try:
+        budgets = [float(b) for b in args.at.split(",")] if args.at else []
+    except ValueError:
+        raise SystemExit(f"--at {args.at!r}: give comma-separated numbers, e.g. --at 50,100") from None
     import matplotlib
 
     matplotlib.use("Agg")
@@ -70,23 +121,25 @@ def main(argv=None):
     axes = axes.ravel()
     dirs = [Path(d).resolve() for d in args.log_dirs]
     names = [d.name for d in dirs]
+    tables = {}
     for d in dirs:
         # runs of one name from different folders (train/runs/reorient_old_floor/dexrep_seed0, ...) keep the parent
         label_of_run = d.name if names.count(d.name) == 1 else f"{d.parent.name}/{d.name}"
-        curves, resumed_at = read_run(d)
-        if args.max_env_steps is not None:
-            resumed_at = [x for x in resumed_at if x <= args.max_env_steps]
+        curves, resumed_at = read_run(d, args.x)
+        tables[label_of_run] = curves
+        if args.max_x is not None:
+            resumed_at = [x for x in resumed_at if x <= args.max_x]
         for ax, label in zip(axes, TAGS):
             if label in curves:
-                steps, values = curves[label]
-                n = len(steps) if args.max_env_steps is None else sum(x <= args.max_env_steps for x in steps)
-                (line,) = ax.plot(steps[:n], values[:n], label=label_of_run)
+                xs, values = curves[label]
+                n = len(xs) if args.max_x is None else sum(x <= args.max_x for x in xs)
+                (line,) = ax.plot(xs[:n], values[:n], label=label_of_run)
                 for i, x in enumerate(resumed_at):
                     ax.axvline(
                         x, color=line.get_color(), ls=":", lw=1, label=f"{label_of_run} resumed" if i == 0 else None
                     )
     for ax, label in zip(axes, TAGS):
-        ax.set_xlabel("env steps")
+        ax.set_xlabel("env steps" if args.x == "env_steps" else "minutes of training")
         ax.set_title(label)
         ax.grid(alpha=0.3)
         if ax.lines:
@@ -96,6 +149,8 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(args.out, dpi=120)
     print(f"wrote {args.out}")
+    if budgets:
+        print(table_at(tables, budgets, args.x))
 
 
 if __name__ == "__main__":
