@@ -41,7 +41,7 @@ def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[
     config = json.loads((log_dir / "run_config.json").read_text())
     per_iteration = config["env"]["num_envs"] * config["train"]["num_steps_per_env"]
     points: dict[str, dict[int, float]] = {}
-    wall: dict[int, float] = {}  # iteration -> seconds of training before it was logged
+    wall: dict[int, float] = {}  # iteration -> seconds of training (segments joined) when it was logged
     starts = []
     trained_s = 0.0  # in the segments before this event file
     # events.out.tfevents.<unix time>.<host>...: in the order they were written
