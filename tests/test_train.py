@@ -207,6 +207,8 @@ def test_eval_and_curves(trained, tmp_path, capsys):
     assert (tmp_path / "curves.png").stat().st_size > 1000
     with pytest.raises(SystemExit, match="--max_x 0: give a positive number of env steps or minutes"):
         plot_curves.main([str(log_dir), "--max_x", "0"])
+    with pytest.raises(SystemExit, match="--at '50,0': give comma-separated positive numbers"):
+        plot_curves.main([str(log_dir), "--at", "50,0"])
     # the table at budgets: the mean of the points up to each, "–" past the run's end
     cfg = json.loads((log_dir / "run_config.json").read_text())
     per_iteration = cfg["env"]["num_envs"] * cfg["train"]["num_steps_per_env"]
