@@ -110,7 +110,7 @@ def main(argv=None):
         raise SystemExit(f"--max_x {args.max_x:g}: give a positive number of env steps or minutes")
     try:
         budgets = [float(b) for b in args.at.split(",")] if args.at else []
-        if any(b <= 0 for b in budgets):
+        if not all(b > 0 for b in budgets):  # also nan
             raise ValueError
     except ValueError:
         raise SystemExit(f"--at {args.at!r}: give comma-separated positive numbers, e.g. --at 50,100") from None
