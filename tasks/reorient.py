@@ -108,8 +108,9 @@ class ReorientEnv:
         manifest = mf.load_manifest()
         clouds = [read_surface_points(mf.ASSETS_DIR / manifest["objects"][n]["usd"]) for n in names]
         hand = dw.SHADOW_HAND
-        self.clouds = dw.ObjectClouds([c[0] for c in clouds], [c[1] for c in clouds], hand.config.hash_cell_size,
-                                      device=cfg.device, names=names)  # fmt: skip
+        points = [c[0] * s for c, s in zip(clouds, sc.object_scales)]  # as simulated (SceneCfg.object_scale)
+        self.clouds = dw.ObjectClouds(points, [c[1] for c in clouds], hand.config.hash_cell_size, device=cfg.device,
+                                      names=names)  # fmt: skip
         self._use_dexrep = cfg.obs == "dexrep"
         self.dexrep = self.localgeo = None
         if self._use_dexrep:

@@ -14,6 +14,7 @@ Task logic (rewards, resets, observations) lives in the tasks built on it.
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from pathlib import Path
 
@@ -58,12 +59,26 @@ class HandDriveCfg:
     friction: float = 1e-2
 
 
+OBJECT_SCALES = ("real", "authors")
+
+
 @dataclasses.dataclass
 class SceneCfg:
     hand: str = "shadow_hand"
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
-    spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)  # object spawn from the palm origin, world axes
+    # object spawn from the palm origin, world axes. The authors' (hand root + (0, -0.39, 0.10) with the OpenAI hand
+    # mounted at its MJCF rotation) is (0, -0.10, 0.11) from the palm origin; (0, -0.09, 0.06) spawns 5 cm lower.
+    spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)
+    # object sizes: "real" (the assets' metres) or "authors": every object scaled about its frame origin to a bounding
+    # radius (largest vertex distance) of object_radius, as the authors' code loads its normalised meshes; collision
+    # parts, cloud, centre of mass, mass (x s^3) and inertia (x s^5) scale together, at the asset's density
+    object_scale: str = "real"
+    object_radius: float = 0.0486  # m, under object_scale="authors"
+    object_friction: float | None = None  # sliding friction of the object; None keeps the asset's (1.0)
+    # MuJoCo gravity compensation of every hand body (body_gravcomp = 1): the authors' hand, as Isaac Gym's and Isaac
+    # Lab's, does not feel gravity; without it the wrist sags below its PD target
+    hand_gravity_compensation: bool = False
     # The hand model's floor plane lies 0.14 m below the palm: it caught a dropped object within the task's fall
     # distance (0.24 m from the goal), so the episode ran on with the object on the floor. The authors' palm is
     # ~0.5 m above their ground (hand at z = 0.5), where a drop passes the fall distance first: do the same.
@@ -84,6 +99,29 @@ def accumulate_overflow(step_bits: wp.array[wp.int32], bits: wp.array[wp.int32])
     """OR one substep's per-world overflow bits into the control step's (the solver clears them per substep)."""
     w = wp.tid()
     bits[w] = bits[w] | step_bits[w]
+
+
+def _scale_body(builder, body: int, scale: float, friction: float | None) -> None:
+    """Scale a rigid body and its shapes about the body origin by ``scale`` at constant density (mass x s^3,
+    inertia x s^5), and set its shapes' friction (None keeps it)."""
+    for i in range(builder.shape_count):
+        if builder.shape_body[i] != body:
+            continue
+        if friction is not None:
+            builder.shape_material_mu[i] = friction
+        if scale == 1.0:
+            continue
+        p, q = builder.shape_transform[i][:3], builder.shape_transform[i][3:]
+        builder.shape_transform[i] = wp.transform(wp.vec3(*(scale * np.asarray(p))), wp.quat(*q))
+        builder.shape_scale[i] = wp.vec3(*(scale * np.asarray(builder.shape_scale[i])))
+        builder.shape_collision_radius[i] *= scale
+    if scale == 1.0:
+        return
+    builder.body_com[body] = wp.vec3(*(scale * np.asarray(builder.body_com[body])))
+    builder.body_mass[body] *= scale**3
+    builder.body_inv_mass[body] /= scale**3
+    builder.body_inertia[body] = wp.mat33(*(scale**5 * np.asarray(builder.body_inertia[body])).ravel())
+    builder.body_inv_inertia[body] = wp.mat33(*(np.asarray(builder.body_inv_inertia[body]) / scale**5).ravel())
 
 
 def _leaf(label: str) -> str:
@@ -115,6 +153,12 @@ class HandObjectScene:
         if not cfg.floor_below_palm > 0:
             raise ValueError(f"HandObjectScene: floor_below_palm={cfg.floor_below_palm}; give the floor's depth under "
                              f"the palm in metres (> 0; default 0.5)")  # fmt: skip
+        if cfg.object_scale not in OBJECT_SCALES:
+            raise ValueError(f"HandObjectScene: object_scale={cfg.object_scale!r}; use one of {OBJECT_SCALES}")
+        if not (cfg.object_radius > 0 and math.isfinite(cfg.object_radius)):
+            raise ValueError(f"HandObjectScene: object_radius={cfg.object_radius!r}; give a bounding radius > 0 (m)")
+        if cfg.object_friction is not None and not (cfg.object_friction >= 0 and math.isfinite(cfg.object_friction)):
+            raise ValueError(f"HandObjectScene: object_friction={cfg.object_friction!r}; give a friction >= 0 or None")
         if num_envs < len(object_names):
             raise ValueError(
                 f"HandObjectScene: {num_envs} envs cannot hold all {len(object_names)} objects; "
@@ -150,12 +194,20 @@ class HandObjectScene:
         self.hand_coords = hand.joint_coord_count
 
         templates = []
+        self.object_scales = []  # per object: the factor applied to its asset (1 under object_scale="real")
         for name in self.object_names:
             world = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(world)
             world.add_builder(hand)
-            _load_usd(world, root / manifest["objects"][name]["usd"],
-                      xform=wp.transform(wp.vec3(*self.spawn_pos), wp.quat_identity()))  # fmt: skip
+            usd = root / manifest["objects"][name]["usd"]
+            _load_usd(world, usd, xform=wp.transform(wp.vec3(*self.spawn_pos), wp.quat_identity()))
+            scale = 1.0
+            if cfg.object_scale == "authors":
+                from dexrep_warp.assets.objects import read_bounding_radius
+
+                scale = cfg.object_radius / read_bounding_radius(usd)
+            _scale_body(world, world.body_count - 1, scale, cfg.object_friction)
+            self.object_scales.append(scale)
             templates.append(world)
         self.bodies_per_world = templates[0].body_count
         self.coords_per_world = templates[0].joint_coord_count
@@ -179,6 +231,10 @@ class HandObjectScene:
             if (e + 1) % 2048 == 0 and e + 1 < num_envs:
                 progress(f"  {e + 1} / {num_envs} worlds")
         self.model = scene.finalize(device=device)
+        if cfg.hand_gravity_compensation:  # before the solver is built: SolverMuJoCo reads it into body_gravcomp
+            gravcomp = self.model.mujoco.gravcomp.numpy().reshape(num_envs, self.bodies_per_world)
+            gravcomp[:, : self.bodies_per_world - 1] = 1.0
+            self.model.mujoco.gravcomp.assign(gravcomp.reshape(-1))
         progress("creating SolverMuJoCo (compiles mujoco_warp kernels on first use)")
         s = cfg.solver
         self.solver = SolverMuJoCo(

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from dexrep_warp import localgeo as lg
 from dexrep_warp import quat
+from dexrep_warp.assets import manifest as mf
 from dexrep_warp.tasks.reorient import FEATURE_SETS, ReorientEnv, ReorientEnvCfg
 from dexrep_warp.tasks.scene import SceneCfg
 
@@ -405,3 +406,51 @@ def test_per_step_local_geo_mode_feeds_the_observation(env, rng):
         assert (per_step - torch.clamp(wp.to_torch(env.dexrep.local_geo), -5, 5)).abs().max() > 1e-3
     finally:
         env.localgeo = cached
+
+
+def test_authors_object_scale_and_hand_gravity_compensation(env, encoder_path):
+    """object_scale="authors": each object scaled about its frame to a 0.0486 m bounding radius, and mass, inertia,
+    collision geometry and cloud scale with it (the ratios to the real-size env); the object's friction is set; the
+    hand bodies (not the object) feel no gravity, so a hand holding its default targets keeps its wrist nearer its
+    target."""
+    from dexrep_warp.assets.objects import read_bounding_radius, read_surface_points
+
+    scene = SceneCfg(object_scale="authors", object_friction=0.8, hand_gravity_compensation=True)
+    scaled = make_env(encoder_path, scene=scene)
+    real, sc = env.scene, scaled.scene
+    assert real.object_scales == [1.0, 1.0]
+    manifest = mf.load_manifest()
+    for k, name in enumerate(OBJECTS):
+        s = sc.object_scales[k]
+        usd = mf.ASSETS_DIR / manifest["objects"][name]["usd"]
+        assert s == pytest.approx(0.0486 / read_bounding_radius(usd))
+        c = scaled.clouds
+        points = c.points.numpy()[c.starts_host[k] : c.starts_host[k] + c.counts_host[k]]
+        np.testing.assert_allclose(points, s * read_surface_points(usd)[0], rtol=1e-6, atol=1e-7)
+        assert 0.9 * 0.0486 < np.linalg.norm(points, axis=1).max() <= 0.0486 * (1 + 1e-6)
+        # world k holds object k in both envs (round-robin build); the object is Newton's and MuJoCo's last body
+        mass = [e.model.body_mass.numpy().reshape(E, -1)[k, -1] for e in (sc, real)]
+        assert mass[0] == pytest.approx(s**3 * mass[1], rel=1e-5)
+        inertia = [e.solver.mjw_model.body_inertia.numpy()[k, -1] for e in (sc, real)]
+        np.testing.assert_allclose(inertia[0], s**5 * inertia[1], rtol=1e-4)
+        m = real.solver.mjw_model
+        geoms = (m.geom_bodyid.numpy() == m.geom_bodyid.numpy().max()) & (m.geom_dataid.numpy()[k] >= 0)
+        bound = [e.solver.mjw_model.geom_rbound.numpy()[k][geoms] for e in (sc, real)]
+        np.testing.assert_allclose(bound[0], s * bound[1], rtol=1e-4)
+        np.testing.assert_allclose(sc.solver.mjw_model.geom_friction.numpy()[k][geoms][:, 0], 0.8)
+    gravcomp = sc.solver.mjw_model.body_gravcomp.numpy()[0]
+    assert (gravcomp[1:-1] == 1.0).all() and gravcomp[-1] == 0.0  # world body, hand bodies, object
+    # hold the default pose for half a second: the wrist stays at its target (without compensation it sags ~0.1 rad)
+    for e in (env, scaled):
+        q = e.scene.joint_q.clone()
+        q[:, : e._hand_dofs] = e.scene.default_joint_q[: e._hand_dofs]
+        e.scene.joint_q.copy_(q)
+        e.scene.joint_target_q.copy_(q)
+        e.scene.reset_worlds(torch.ones(E, dtype=torch.bool))
+        still = e._actions_of(q[:, : e._hand_dofs])
+        for _ in range(30):
+            e.step(still)
+    wrist = [i for i, j in enumerate(sc.actuator_joints) if "WRJ" in j]
+    sag = lambda e: (e.scene.joint_q[:, wrist] - e.scene.joint_target_q[:, wrist]).abs().max()  # noqa: E731
+    # what sag is left is the object's weight on the palm (~0.035 rad for the 0.17 kg scaled apple at kp 5)
+    assert sag(scaled) < 0.06 < 0.09 < sag(env), (float(sag(scaled)), float(sag(env)))

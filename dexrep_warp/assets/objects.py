@@ -249,3 +249,17 @@ def read_surface_points(usd_path: str | os.PathLike) -> tuple[np.ndarray, np.nda
         raise ValueError(f"{usd_path} has no surface_points prim; it was not made by dexrep_warp.assets.objects")
     normals = UsdGeom.PrimvarsAPI(pts).GetPrimvar("normals").Get()
     return np.asarray(pts.GetPointsAttr().Get(), dtype=np.float64), np.asarray(normals, dtype=np.float64)
+
+
+def read_bounding_radius(usd_path: str | os.PathLike) -> float:
+    """The largest distance of a converted object's visual-mesh vertices from its frame origin (m)."""
+    from pxr import Usd, UsdGeom
+
+    usd_path = Path(usd_path)
+    if not usd_path.is_file():
+        raise ValueError(f"object USD not found: {usd_path}; run `dexrep-usd build-all` to regenerate assets_usd/")
+    stage = Usd.Stage.Open(str(usd_path))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(stage.GetDefaultPrim().GetPath().AppendChild("visual")))
+    if not mesh:
+        raise ValueError(f"{usd_path} has no visual mesh; it was not made by dexrep_warp.assets.objects")
+    return float(np.linalg.norm(np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64), axis=1).max())
