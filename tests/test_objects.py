@@ -107,3 +107,29 @@ def test_splits_follow_the_rule():
     g = splits["grasp"]
     assert len(g["train"]) == 40 and len(g["test"]) == 10 and {"mug", "coffeemug"} <= set(g["train"])
     assert splits == mf.choose_splits(dict(reversed(list(objects.items())))), "splits must not depend on order"
+
+
+def _box(tmp_path):
+    """A 5 x 4 x 3 cm box STL and the box itself (passed as its own collision part: no CoACD run)."""
+    box = trimesh.creation.box(extents=(0.05, 0.04, 0.03))
+    box.export(tmp_path / "box.stl")
+    return tmp_path / "box.stl", box
+
+
+@pytest.mark.parametrize("out", ["box.txt", "box", "box.obj", "box.usdz"])
+def test_output_path_needs_a_usd_extension(tmp_path, out):
+    src, box = _box(tmp_path)
+    with pytest.raises(ValueError, match=r"out_path: .*must end in \.usda, \.usdc or \.usd") as err:
+        convert_object(src, tmp_path / out, parts=[box])
+    assert str(tmp_path / out) in str(err.value) and "\n" not in str(err.value)
+    assert not (tmp_path / out).exists()
+
+
+def test_output_path_that_cannot_be_made(tmp_path):
+    src, box = _box(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ValueError, match="out_path: cannot create"):
+        convert_object(src, tmp_path / "afile" / "box.usda", parts=[box])
+    (tmp_path / "dir.usda").mkdir()
+    with pytest.raises(ValueError, match="out_path: .*is a directory"):
+        convert_object(src, tmp_path / "dir.usda", parts=[box])

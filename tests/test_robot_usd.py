@@ -328,6 +328,19 @@ def test_missing_or_broken_mjcf_is_a_one_line_value_error(tmp_path):
     good.write_text("<mujoco><worldbody><geom size='1 1 1' type='plane'/></worldbody></mujoco>")
     with pytest.raises(ValueError, match="out_path"):
         convert_mjcf(good, tmp_path / "out.obj")
+    # the output path is checked before MuJoCo compiles anything (and whatever the MJCF's own problems)
+    for out in ("out.txt", "out", "out.usdz"):
+        with pytest.raises(ValueError, match=r"out_path: .*must end in \.usda, \.usdc or \.usd") as err:
+            convert_mjcf(broken, tmp_path / out)
+        assert str(tmp_path / out) in str(err.value)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ValueError, match="out_path: cannot create"):
+        convert_mjcf(good, tmp_path / "afile" / "out.usda")
+    (tmp_path / "dir.usda").mkdir()
+    with pytest.raises(ValueError, match="out_path: .*is a directory"):
+        convert_mjcf(good, tmp_path / "dir.usda")
+    assert convert_mjcf(good, tmp_path / "upper.USDA").bodies >= 0  # USD reads extensions in any case
+    assert (tmp_path / "upper.USDA").read_text().startswith("#usda")
     with pytest.raises(ValueError, match="root_name"):
         convert_mjcf(good, tmp_path / "out.usda", root_name="my robot")
 

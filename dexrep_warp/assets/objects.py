@@ -30,6 +30,22 @@ from dexrep_warp.clouds import sample_surface
 
 MAX_EXTENT_M = 1.0  # anything larger is a unit mix-up (millimetres) for a hand-held object
 COACD_DEFAULTS = {"threshold": 0.08, "max_convex_hull": 16, "preprocess_resolution": 30, "seed": 0}
+USD_EXTENSIONS = (".usda", ".usdc", ".usd")  # what Usd.Stage.CreateNew writes (.usdz is a read-only package)
+
+
+def _check_out_path(out_path: str | os.PathLike) -> Path:
+    """The output path, checked before any work is done (a one-line ValueError naming it and the fix)."""
+    out = Path(out_path)
+    if out.suffix.lower() not in USD_EXTENSIONS:
+        raise ValueError(f"out_path: {out} must end in .usda, .usdc or .usd (USD text, binary, or either)")
+    if out.is_dir():
+        raise ValueError(f"out_path: {out} is a directory; name a file in it, e.g. {out / 'object.usdc'}")
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"out_path: cannot create {out}: {parent} is a file, not a folder")
+    return out
 
 
 @dataclass
@@ -133,6 +149,7 @@ def convert_object(
     """
     from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
+    out_path = _check_out_path(out_path)
     mesh = load_mesh(mesh_path, scale)
     name = name or Path(mesh_path).stem
     offset = -0.5 * (mesh.bounds[0] + mesh.bounds[1])
@@ -169,8 +186,10 @@ def convert_object(
     _, cloud_dist, _ = trimesh.proximity.closest_point(mesh, points)
     visual = mesh.simplify_quadric_decimation(face_count=visual_faces) if len(mesh.faces) > visual_faces else mesh
 
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"out_path: cannot create the folder {out_path.parent}: {exc.strerror or exc}") from None
     stage = Usd.Stage.CreateNew(str(out_path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)

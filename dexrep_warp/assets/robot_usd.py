@@ -65,20 +65,36 @@ def convert_mjcf(mjcf_path, out_path, *, root_name: str | None = None) -> RobotR
     ValueError for an unreadable MJCF, a bad ``out_path`` or ``root_name``, or a stage that would lose a
     collider or carry an actuator the MJCF does not have.
     """
+    out = _check_out_path(out_path)
     model = _compile(mjcf_path)
-    out = Path(out_path)
-    if out.suffix not in (".usda", ".usdc", ".usd"):
-        raise ValueError(f"out_path: {out} must end in .usda, .usdc or .usd")
     name = model.names[: model.names.index(b"\0")].decode()  # <mujoco model=...>: first in the name buffer
     root = root_name or Tf.MakeValidIdentifier(name if name not in ("", "MuJoCo Model") else Path(mjcf_path).stem)
     if not Tf.IsValidIdentifier(root):
         raise ValueError(f"root_name: {root!r} is not a valid USD prim name (use letters, digits and '_')")
     conv = _Converter(model, root, RobotReport(usd_path=str(out)))
     conv.run()
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"out_path: cannot create the folder {out.parent}: {exc.strerror or exc}") from None
     if not conv.stage.GetRootLayer().Export(str(out)):
         raise ValueError(f"out_path: could not write {out}")
     return conv.report
+
+
+def _check_out_path(out_path) -> Path:
+    """The output path, checked before MuJoCo compiles anything (a one-line ValueError naming it and the fix)."""
+    out = Path(out_path)
+    if out.suffix.lower() not in (".usda", ".usdc", ".usd"):  # .usdz is a package USD cannot export to
+        raise ValueError(f"out_path: {out} must end in .usda, .usdc or .usd (USD text, binary, or either)")
+    if out.is_dir():
+        raise ValueError(f"out_path: {out} is a directory; name a file in it, e.g. {out / 'robot.usdc'}")
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"out_path: cannot create {out}: {parent} is a file, not a folder")
+    return out
 
 
 def _compile(mjcf_path) -> mujoco.MjModel:
