@@ -133,3 +133,35 @@ def test_output_path_that_cannot_be_made(tmp_path):
     (tmp_path / "dir.usda").mkdir()
     with pytest.raises(ValueError, match="out_path: .*is a directory"):
         convert_object(src, tmp_path / "dir.usda", parts=[box])
+
+
+NAN, INF = float("nan"), float("inf")
+BAD_NUMBERS = [  # (argument, value, its CLI flag): mass > 0, density > 0, friction >= 0, scale > 0, all finite
+    *[("mass", v, "--mass") for v in (-0.5, 0.0, NAN, INF)],
+    *[("density", v, "--density") for v in (-500.0, 0.0, NAN, INF)],
+    *[("friction", v, "--friction") for v in (-0.1, NAN, INF, -INF)],
+    *[("scale", v, "--scale") for v in (0.0, -0.001, NAN, INF)],
+    *[("num_points", v, "--points") for v in (0, -5, 2.5)],  # the cloud needs at least one point
+]
+
+
+@pytest.mark.parametrize("arg, value, flag", BAD_NUMBERS)
+def test_bad_physical_numbers_are_rejected(tmp_path, arg, value, flag):
+    src, box = _box(tmp_path)
+    out = tmp_path / "box.usda"
+    with pytest.raises(ValueError, match=rf"^{arg} \(CLI {flag}\) must be") as err:
+        convert_object(src, out, parts=[box], **{arg: value})
+    assert "\n" not in str(err.value) and repr(value) in str(err.value)
+    assert not out.exists(), "nothing is written for bad input"
+
+
+def test_good_edge_numbers_are_kept(tmp_path):
+    from pxr import Usd, UsdPhysics
+
+    src, box = _box(tmp_path)
+    report = convert_object(src, tmp_path / "box.usda", parts=[box], friction=0.0, num_points=1, mass=0.2)
+    assert report.mass == pytest.approx(0.2)
+    stage = Usd.Stage.Open(str(tmp_path / "box.usda"))
+    material = UsdPhysics.MaterialAPI(stage.GetPrimAtPath("/box/physics_material"))
+    assert material.GetStaticFrictionAttr().Get() == 0.0
+    assert len(read_surface_points(tmp_path / "box.usda")[0]) == 1

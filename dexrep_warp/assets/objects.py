@@ -48,6 +48,23 @@ def _check_out_path(out_path: str | os.PathLike) -> Path:
     return out
 
 
+_CLI_FLAGS = {"mass": "--mass", "density": "--density", "friction": "--friction", "scale": "--scale"}
+
+
+def _check_number(arg: str, value, *, zero_ok: bool = False, unit: str = "") -> float:
+    """``value`` as a finite float > 0 (>= 0 with ``zero_ok``), else a one-line ValueError naming the argument
+    and its ``dexrep-usd object`` flag: a negative or NaN mass would reach the USD and Newton would replace it."""
+    shown = repr(value.item() if isinstance(value, np.generic) else value)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if isinstance(value, bool) or not np.isfinite(number) or number < 0.0 or (number == 0.0 and not zero_ok):
+        bound = ">= 0" if zero_ok else "> 0"
+        raise ValueError(f"{arg} (CLI {_CLI_FLAGS[arg]}) must be a finite number {bound}{unit}, got {shown}")
+    return number
+
+
 @dataclass
 class ObjectReport:
     """What a conversion produced and measured (also stored in the manifest)."""
@@ -67,6 +84,7 @@ class ObjectReport:
 
 def load_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
     """One trimesh from a mesh file (multi-part files are concatenated), with one-line errors."""
+    scale = _check_number("scale", scale)
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"mesh file not found: {path}")
@@ -150,6 +168,13 @@ def convert_object(
     from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
     out_path = _check_out_path(out_path)
+    if mass is not None:
+        mass = _check_number("mass", mass, unit=" kg")
+    density = _check_number("density", density, unit=" kg/m^3")
+    friction = _check_number("friction", friction, zero_ok=True)
+    if isinstance(num_points, bool) or not isinstance(num_points, (int, np.integer)) or num_points < 1:
+        shown = repr(num_points.item() if isinstance(num_points, np.generic) else num_points)
+        raise ValueError(f"num_points (CLI --points) must be a whole number >= 1 (points in the cloud), got {shown}")
     mesh = load_mesh(mesh_path, scale)
     name = name or Path(mesh_path).stem
     offset = -0.5 * (mesh.bounds[0] + mesh.bounds[1])
