@@ -81,7 +81,8 @@ def test_bad_meshes(tmp_path):
         convert_object(tmp_path / "missing.stl", tmp_path / "x.usdc")
     big = trimesh.creation.box(extents=(40.0, 60.0, 30.0))  # millimetres exported as metres
     big.export(tmp_path / "big.stl")
-    with pytest.raises(ValueError, match="pass scale=0.001 for millimetres"):
+    # the fix is named as the API argument and as the CLI flag, exactly as each is spelled
+    with pytest.raises(ValueError, match=r"pass scale=0\.001 \(CLI: --scale 0\.001\) for millimetres"):
         convert_object(tmp_path / "big.stl", tmp_path / "big.usdc")
     (tmp_path / "junk.stl").write_text("solid junk\nendsolid junk\n")
     with pytest.raises(ValueError, match="junk.stl"):

@@ -101,7 +101,7 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
     if mesh.extents.max() > MAX_EXTENT_M:
         raise ValueError(
             f"mesh {path} is {mesh.extents.max():.3g} units across: larger than {MAX_EXTENT_M} m, so probably not in "
-            "metres; pass scale=0.001 for millimetres"
+            "metres; pass scale=0.001 (CLI: --scale 0.001) for millimetres"
         )
     return mesh
 
