@@ -87,6 +87,13 @@ def test_bad_meshes(tmp_path):
     (tmp_path / "junk.stl").write_text("solid junk\nendsolid junk\n")
     with pytest.raises(ValueError, match="junk.stl"):
         convert_object(tmp_path / "junk.stl", tmp_path / "junk.usdc")
+    # random bytes: trimesh's STL reader falls back to text and imports a module that may be absent; the
+    # message must be about the file, not about a missing Python module
+    (tmp_path / "binary.stl").write_bytes(np.random.default_rng(0).bytes(2000))
+    with pytest.raises(ValueError, match=r"cannot read mesh .*binary\.stl") as err:
+        convert_object(tmp_path / "binary.stl", tmp_path / "binary.usdc")
+    assert "module" not in str(err.value) and "\n" not in str(err.value)
+    assert not (tmp_path / "binary.usdc").exists()
 
 
 def test_splits_follow_the_rule():

@@ -90,6 +90,15 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
         raise ValueError(f"mesh file not found: {path}")
     try:
         mesh = trimesh.load(path, force="mesh", process=True)
+    except ImportError as exc:
+        kind = path.suffix[1:].upper() or "mesh"
+        if path.suffix.lower() in (".stl", ".obj"):  # junk that is no binary STL is decoded as text, and
+            # trimesh's text decoder imports charset_normalizer, which may be absent: the file is the problem
+            raise ValueError(f"cannot read mesh {path}: not a valid {kind} file (corrupt or not a mesh)") from None
+        raise ValueError(
+            f"cannot read mesh {path}: trimesh needs the Python module {exc.name!r} for {kind} files "
+            "(install it, or convert the mesh to STL or OBJ)"
+        ) from None
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise ValueError(f"cannot read mesh {path}: {exc}".splitlines()[0]) from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
