@@ -173,3 +173,17 @@ def test_good_edge_numbers_are_kept(tmp_path):
     material = UsdPhysics.MaterialAPI(stage.GetPrimAtPath("/box/physics_material"))
     assert material.GetStaticFrictionAttr().Get() == 0.0
     assert len(read_surface_points(tmp_path / "box.usda")[0]) == 1
+
+
+def test_flat_mesh_is_a_one_line_error(tmp_path):
+    """A mesh with no volume (one triangle, a sheet) cannot be a rigid body: say so before CoACD runs."""
+    flat = trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0.05, 0.05, 0]], [[0, 1, 2], [1, 3, 2]])
+    flat.export(tmp_path / "sheet.stl")  # trimesh makes a flat hull of it: it used to convert with mass 0
+    trimesh.Trimesh(flat.vertices[:3], flat.faces[:1]).export(tmp_path / "triangle.stl")  # qhull raised
+    for name in ("sheet", "triangle"):
+        with pytest.raises(ValueError, match=rf"mesh .*{name}\.stl encloses no volume") as err:
+            convert_object(tmp_path / f"{name}.stl", tmp_path / f"{name}.usda", cache_dir=tmp_path / "coacd")
+        assert "\n" not in str(err.value) and not (tmp_path / f"{name}.usda").exists()
+    _, box = _box(tmp_path)
+    with pytest.raises(ValueError, match=r"parts\[1\] encloses no volume"):
+        convert_object(tmp_path / "box.stl", tmp_path / "box.usda", parts=[box, flat])

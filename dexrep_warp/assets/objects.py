@@ -48,6 +48,19 @@ def _check_out_path(out_path: str | os.PathLike) -> Path:
     return out
 
 
+def _hull_volume(closed: trimesh.Trimesh | None, mesh: trimesh.Trimesh) -> float | None:
+    """Volume of ``closed`` if given, else of ``mesh``'s convex hull; None where that is (about) zero: a sheet,
+    a line or a point, for which qhull raises or trimesh returns a flat hull."""
+    from scipy.spatial import QhullError
+
+    try:
+        with np.errstate(divide="ignore", invalid="ignore"):  # trimesh's centre of mass of a flat hull: 0 / 0
+            volume = float(abs((closed if closed is not None else mesh.convex_hull).volume))
+    except QhullError:
+        return None
+    return volume if volume > 1e-9 * float(mesh.extents.max()) ** 3 else None
+
+
 _CLI_FLAGS = {"mass": "--mass", "density": "--density", "friction": "--friction", "scale": "--scale"}
 
 
@@ -188,6 +201,10 @@ def convert_object(
     name = name or Path(mesh_path).stem
     offset = -0.5 * (mesh.bounds[0] + mesh.bounds[1])
     mesh.apply_translation(offset)
+    watertight = bool(mesh.is_watertight)
+    volume = _hull_volume(mesh if watertight else None, mesh)
+    if volume is None:  # a sheet would become a massless body (mass = density * 0) or a qhull traceback
+        raise ValueError(f"mesh {mesh_path} encloses no volume (flat or degenerate): a rigid object needs a 3-D mesh")
     if parts is None:
         parts = convex_parts(mesh, Path(cache_dir) if cache_dir else None, **(coacd_options or {}))
     else:
@@ -197,11 +214,12 @@ def convert_object(
                 p.apply_scale(scale)
             p.apply_translation(offset)
 
-    watertight = bool(mesh.is_watertight)
-    reference = mesh if watertight else mesh.convex_hull
-    volume = float(abs(reference.volume))
     # the simulator collides with each part's hull: volumes and inertia come from the hulls, computed once
-    props = [p.convex_hull for p in parts]
+    props = []
+    for k, p in enumerate(parts):
+        if _hull_volume(None, p) is None:
+            raise ValueError(f"parts[{k}] encloses no volume (flat or degenerate): pass 3-D convex parts")
+        props.append(p.convex_hull)
     part_volumes = np.array([abs(h.volume) for h in props])
     total_mass = float(mass) if mass is not None else density * volume
     # inertia from the convex parts at uniform density
