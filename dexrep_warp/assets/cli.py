@@ -183,6 +183,8 @@ def main(argv=None):
             print(json.dumps(report.__dict__, indent=1))
         else:
             out = Path(args.out)
+            if out.exists() and not out.is_dir():
+                raise ValueError(f"--out {out} is a file: name a folder for assets_usd/")
             out.mkdir(parents=True, exist_ok=True)
             try:
                 previous = mf.load_manifest(out)
@@ -196,8 +198,10 @@ def main(argv=None):
             path = mf.write_manifest(out, robots, objects)
             write_attribution(out, robots, objects)
             print(f"wrote {path} ({len(robots)} robots, {len(objects)} objects)")
-    except ValueError as exc:
-        sys.exit(f"dexrep-usd: {exc}")
+    except (ValueError, OSError) as exc:  # bad input, or a file that cannot be read or written: one line, exit 2
+        text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or type(exc).__name__
+        print(f"dexrep-usd: {text}", file=sys.stderr)
+        sys.exit(2)
 
 
 if __name__ == "__main__":
