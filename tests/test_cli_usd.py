@@ -57,7 +57,7 @@ BAD = [
     ("points-zero", ["object", "{i}/box.stl", "{o}/box.usda", "--points", "0"], "--points"),
     ("points-negative", ["object", "{i}/box.stl", "{o}/box.usda", "--points", "-3"], "--points"),
     ("scale-zero", ["object", "{i}/box.stl", "{o}/box.usda", "--scale", "0"], "--scale"),
-    ("junk-binary-stl", ["object", "{i}/junk.stl", "{o}/junk.usda"], "{i}/junk.stl: not a valid STL file"),
+    ("junk-binary-stl", ["object", "{i}/junk.stl", "{o}/junk.usda"], "cannot read mesh {i}/junk.stl"),
     ("millimetre-mesh", ["object", "{i}/big.stl", "{o}/big.usda"], "--scale 0.001"),
     ("flat-mesh", ["object", "{i}/sheet.stl", "{o}/sheet.usda"], "encloses no volume"),
     ("object-parent-is-a-file", ["object", "{i}/box.stl", "{i}/afile/box.usda"], "is a file"),
