@@ -81,11 +81,19 @@ def test_bad_meshes(tmp_path):
         convert_object(tmp_path / "missing.stl", tmp_path / "x.usdc")
     big = trimesh.creation.box(extents=(40.0, 60.0, 30.0))  # millimetres exported as metres
     big.export(tmp_path / "big.stl")
-    with pytest.raises(ValueError, match="pass scale=0.001 for millimetres"):
+    # the fix is named as the API argument and as the CLI flag, exactly as each is spelled
+    with pytest.raises(ValueError, match=r"pass scale=0\.001 \(CLI: --scale 0\.001\) for millimetres"):
         convert_object(tmp_path / "big.stl", tmp_path / "big.usdc")
     (tmp_path / "junk.stl").write_text("solid junk\nendsolid junk\n")
     with pytest.raises(ValueError, match="junk.stl"):
         convert_object(tmp_path / "junk.stl", tmp_path / "junk.usdc")
+    # random bytes: trimesh's STL reader falls back to text and imports a module that may be absent; the
+    # message must be about the file, not about a missing Python module
+    (tmp_path / "binary.stl").write_bytes(np.random.default_rng(0).bytes(2000))
+    with pytest.raises(ValueError, match=r"cannot read mesh .*binary\.stl") as err:
+        convert_object(tmp_path / "binary.stl", tmp_path / "binary.usdc")
+    assert "module" not in str(err.value) and "\n" not in str(err.value)
+    assert not (tmp_path / "binary.usdc").exists()
 
 
 def test_splits_follow_the_rule():
@@ -107,3 +115,75 @@ def test_splits_follow_the_rule():
     g = splits["grasp"]
     assert len(g["train"]) == 40 and len(g["test"]) == 10 and {"mug", "coffeemug"} <= set(g["train"])
     assert splits == mf.choose_splits(dict(reversed(list(objects.items())))), "splits must not depend on order"
+
+
+def _box(tmp_path):
+    """A 5 x 4 x 3 cm box STL and the box itself (passed as its own collision part: no CoACD run)."""
+    box = trimesh.creation.box(extents=(0.05, 0.04, 0.03))
+    box.export(tmp_path / "box.stl")
+    return tmp_path / "box.stl", box
+
+
+@pytest.mark.parametrize("out", ["box.txt", "box", "box.obj", "box.usdz"])
+def test_output_path_needs_a_usd_extension(tmp_path, out):
+    src, box = _box(tmp_path)
+    with pytest.raises(ValueError, match=r"out_path: .*must end in \.usda, \.usdc or \.usd") as err:
+        convert_object(src, tmp_path / out, parts=[box])
+    assert str(tmp_path / out) in str(err.value) and "\n" not in str(err.value)
+    assert not (tmp_path / out).exists()
+
+
+def test_output_path_that_cannot_be_made(tmp_path):
+    src, box = _box(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ValueError, match="out_path: cannot create"):
+        convert_object(src, tmp_path / "afile" / "box.usda", parts=[box])
+    (tmp_path / "dir.usda").mkdir()
+    with pytest.raises(ValueError, match="out_path: .*is a directory"):
+        convert_object(src, tmp_path / "dir.usda", parts=[box])
+
+
+NAN, INF = float("nan"), float("inf")
+BAD_NUMBERS = [  # (argument, value, its CLI flag): mass > 0, density > 0, friction >= 0, scale > 0, all finite
+    *[("mass", v, "--mass") for v in (-0.5, 0.0, NAN, INF)],
+    *[("density", v, "--density") for v in (-500.0, 0.0, NAN, INF)],
+    *[("friction", v, "--friction") for v in (-0.1, NAN, INF, -INF)],
+    *[("scale", v, "--scale") for v in (0.0, -0.001, NAN, INF)],
+    *[("num_points", v, "--points") for v in (0, -5, 2.5)],  # the cloud needs at least one point
+]
+
+
+@pytest.mark.parametrize("arg, value, flag", BAD_NUMBERS)
+def test_bad_physical_numbers_are_rejected(tmp_path, arg, value, flag):
+    src, box = _box(tmp_path)
+    out = tmp_path / "box.usda"
+    with pytest.raises(ValueError, match=rf"^{arg} \(CLI {flag}\) must be") as err:
+        convert_object(src, out, parts=[box], **{arg: value})
+    assert "\n" not in str(err.value) and repr(value) in str(err.value)
+    assert not out.exists(), "nothing is written for bad input"
+
+
+def test_good_edge_numbers_are_kept(tmp_path):
+    from pxr import Usd, UsdPhysics
+
+    src, box = _box(tmp_path)
+    report = convert_object(src, tmp_path / "box.usda", parts=[box], friction=0.0, num_points=1, mass=0.2)
+    assert report.mass == pytest.approx(0.2)
+    stage = Usd.Stage.Open(str(tmp_path / "box.usda"))
+    material = UsdPhysics.MaterialAPI(stage.GetPrimAtPath("/box/physics_material"))
+    assert material.GetStaticFrictionAttr().Get() == 0.0
+    assert len(read_surface_points(tmp_path / "box.usda")[0]) == 1
+
+
+def test_flat_mesh_is_a_one_line_error(tmp_path):
+    """A mesh with no volume (one triangle, a sheet) cannot be a rigid body: say so before CoACD runs."""
+    flat = trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0], [0.05, 0.05, 0]], [[0, 1, 2], [1, 3, 2]])
+    flat.export(tmp_path / "sheet.stl")  # trimesh makes a flat hull of it: it used to convert with mass 0
+    trimesh.Trimesh(flat.vertices[:3], flat.faces[:1]).export(tmp_path / "triangle.stl")  # qhull raised
+    for name in ("sheet", "triangle"):
+        with pytest.raises(ValueError, match=rf"mesh .*{name}\.stl encloses no volume") as err:
+            convert_object(tmp_path / f"{name}.stl", tmp_path / f"{name}.usda", cache_dir=tmp_path / "coacd")
+        assert "\n" not in str(err.value) and not (tmp_path / f"{name}.usda").exists()
+    _, box = _box(tmp_path)
+    with pytest.raises(ValueError, match=r"parts\[1\] encloses no volume"):
+        convert_object(tmp_path / "box.stl", tmp_path / "box.usda", parts=[box, flat])

@@ -30,6 +30,52 @@ from dexrep_warp.clouds import sample_surface
 
 MAX_EXTENT_M = 1.0  # anything larger is a unit mix-up (millimetres) for a hand-held object
 COACD_DEFAULTS = {"threshold": 0.08, "max_convex_hull": 16, "preprocess_resolution": 30, "seed": 0}
+USD_EXTENSIONS = (".usda", ".usdc", ".usd")  # what Usd.Stage.CreateNew writes (.usdz is a read-only package)
+
+
+def _check_out_path(out_path: str | os.PathLike) -> Path:
+    """The output path, checked before any work is done (a one-line ValueError naming it and the fix)."""
+    out = Path(out_path)
+    if out.suffix.lower() not in USD_EXTENSIONS:
+        raise ValueError(f"out_path: {out} must end in .usda, .usdc or .usd (USD text, binary, or either)")
+    if out.is_dir():
+        raise ValueError(f"out_path: {out} is a directory; name a file in it, e.g. {out / 'object.usdc'}")
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"out_path: cannot create {out}: {parent} is a file, not a folder")
+    return out
+
+
+def _hull_volume(closed: trimesh.Trimesh | None, mesh: trimesh.Trimesh) -> float | None:
+    """Volume of ``closed`` if given, else of ``mesh``'s convex hull; None where that is (about) zero: a sheet,
+    a line or a point, for which qhull raises or trimesh returns a flat hull."""
+    from scipy.spatial import QhullError
+
+    try:
+        with np.errstate(divide="ignore", invalid="ignore"):  # trimesh's centre of mass of a flat hull: 0 / 0
+            volume = float(abs((closed if closed is not None else mesh.convex_hull).volume))
+    except QhullError:
+        return None
+    return volume if volume > 1e-9 * float(mesh.extents.max()) ** 3 else None
+
+
+_CLI_FLAGS = {"mass": "--mass", "density": "--density", "friction": "--friction", "scale": "--scale"}
+
+
+def _check_number(arg: str, value, *, zero_ok: bool = False, unit: str = "") -> float:
+    """``value`` as a finite float > 0 (>= 0 with ``zero_ok``), else a one-line ValueError naming the argument
+    and its ``dexrep-usd object`` flag: a negative or NaN mass would reach the USD and Newton would replace it."""
+    shown = repr(value.item() if isinstance(value, np.generic) else value)
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if isinstance(value, bool) or not np.isfinite(number) or number < 0.0 or (number == 0.0 and not zero_ok):
+        bound = ">= 0" if zero_ok else "> 0"
+        raise ValueError(f"{arg} (CLI {_CLI_FLAGS[arg]}) must be a finite number {bound}{unit}, got {shown}")
+    return number
 
 
 @dataclass
@@ -51,11 +97,21 @@ class ObjectReport:
 
 def load_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
     """One trimesh from a mesh file (multi-part files are concatenated), with one-line errors."""
+    scale = _check_number("scale", scale)
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"mesh file not found: {path}")
     try:
         mesh = trimesh.load(path, force="mesh", process=True)
+    except ImportError as exc:
+        kind = path.suffix[1:].upper() or "mesh"
+        if path.suffix.lower() in (".stl", ".obj"):  # junk that is no binary STL is decoded as text, and
+            # trimesh's text decoder imports charset_normalizer, which may be absent: the file is the problem
+            raise ValueError(f"cannot read mesh {path}: not a valid {kind} file (corrupt or not a mesh)") from None
+        raise ValueError(
+            f"cannot read mesh {path}: trimesh needs the Python module {exc.name!r} for {kind} files "
+            "(install it, or convert the mesh to STL or OBJ)"
+        ) from None
     except Exception as exc:  # trimesh raises many types for unreadable files
         raise ValueError(f"cannot read mesh {path}: {exc}".splitlines()[0]) from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
@@ -67,7 +123,7 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
     if mesh.extents.max() > MAX_EXTENT_M:
         raise ValueError(
             f"mesh {path} is {mesh.extents.max():.3g} units across: larger than {MAX_EXTENT_M} m, so probably not in "
-            "metres; pass scale=0.001 for millimetres"
+            "metres; pass scale=0.001 (CLI: --scale 0.001) for millimetres"
         )
     return mesh
 
@@ -133,10 +189,22 @@ def convert_object(
     """
     from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
+    out_path = _check_out_path(out_path)
+    if mass is not None:
+        mass = _check_number("mass", mass, unit=" kg")
+    density = _check_number("density", density, unit=" kg/m^3")
+    friction = _check_number("friction", friction, zero_ok=True)
+    if isinstance(num_points, bool) or not isinstance(num_points, (int, np.integer)) or num_points < 1:
+        shown = repr(num_points.item() if isinstance(num_points, np.generic) else num_points)
+        raise ValueError(f"num_points (CLI --points) must be a whole number >= 1 (points in the cloud), got {shown}")
     mesh = load_mesh(mesh_path, scale)
     name = name or Path(mesh_path).stem
     offset = -0.5 * (mesh.bounds[0] + mesh.bounds[1])
     mesh.apply_translation(offset)
+    watertight = bool(mesh.is_watertight)
+    volume = _hull_volume(mesh if watertight else None, mesh)
+    if volume is None:  # a sheet would become a massless body (mass = density * 0) or a qhull traceback
+        raise ValueError(f"mesh {mesh_path} encloses no volume (flat or degenerate): a rigid object needs a 3-D mesh")
     if parts is None:
         parts = convex_parts(mesh, Path(cache_dir) if cache_dir else None, **(coacd_options or {}))
     else:
@@ -146,11 +214,12 @@ def convert_object(
                 p.apply_scale(scale)
             p.apply_translation(offset)
 
-    watertight = bool(mesh.is_watertight)
-    reference = mesh if watertight else mesh.convex_hull
-    volume = float(abs(reference.volume))
     # the simulator collides with each part's hull: volumes and inertia come from the hulls, computed once
-    props = [p.convex_hull for p in parts]
+    props = []
+    for k, p in enumerate(parts):
+        if _hull_volume(None, p) is None:
+            raise ValueError(f"parts[{k}] encloses no volume (flat or degenerate): pass 3-D convex parts")
+        props.append(p.convex_hull)
     part_volumes = np.array([abs(h.volume) for h in props])
     total_mass = float(mass) if mass is not None else density * volume
     # inertia from the convex parts at uniform density
@@ -169,8 +238,10 @@ def convert_object(
     _, cloud_dist, _ = trimesh.proximity.closest_point(mesh, points)
     visual = mesh.simplify_quadric_decimation(face_count=visual_faces) if len(mesh.faces) > visual_faces else mesh
 
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"out_path: cannot create the folder {out_path.parent}: {exc.strerror or exc}") from None
     stage = Usd.Stage.CreateNew(str(out_path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
