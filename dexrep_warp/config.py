@@ -23,7 +23,8 @@ class DexRepConfig:
     surface_layout: "normals_first" (authors: the n normals, then the n distances) or "interleaved"
         (per keypoint [d, nx, ny, nz], the order of the paper's equation).
     occupancy_mode: "any_point" (paper: a voxel is 1 when any cloud point lies in it) or "near_center"
-        (authors' code: 1 when a cloud point lies within voxel_size / 2 of the voxel centre).
+        (authors' code: 1 when a cloud point lies within voxel_size / 2 of the voxel centre); "paper" and
+        "authors" are accepted as aliases and stored as these names.
     nearest_search: How Surface finds each keypoint's nearest point, all exact: "scan" (every point of
         the env's cloud, split over several threads per keypoint), "chunks" (the cloud in spatially compact
         chunks of 32 points; chunks whose bounding box is farther than the best point so far are skipped;
@@ -56,8 +57,16 @@ class DexRepConfig:
             raise ValueError(f"DexRepConfig.resolution must be a positive int, got {self.resolution!r}")
         if self.surface_layout not in SURFACE_LAYOUTS:
             raise ValueError(f"DexRepConfig.surface_layout={self.surface_layout!r}; use one of {SURFACE_LAYOUTS}")
+        # the README's names for the two definitions; stored as the canonical name, so that equality, hashing and
+        # the code downstream see one name (the dataclass is frozen, hence object.__setattr__)
+        aliases = {"paper": "any_point", "authors": "near_center"}
+        if self.occupancy_mode in aliases:
+            object.__setattr__(self, "occupancy_mode", aliases[self.occupancy_mode])
         if self.occupancy_mode not in OCCUPANCY_MODES:
-            raise ValueError(f"DexRepConfig.occupancy_mode={self.occupancy_mode!r}; use one of {OCCUPANCY_MODES}")
+            raise ValueError(
+                f"DexRepConfig.occupancy_mode={self.occupancy_mode!r}; use one of {OCCUPANCY_MODES} "
+                f"(or their aliases {tuple(aliases)})"
+            )
         if self.nearest_search not in NEAREST_SEARCHES:
             raise ValueError(f"DexRepConfig.nearest_search={self.nearest_search!r}; use one of {NEAREST_SEARCHES}")
         for name in ("cell_size", "first_search_radius"):

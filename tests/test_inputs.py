@@ -165,3 +165,17 @@ def test_world_clouds_reject_object_poses(rng):
         world.update(wp.zeros((4, 31), dtype=wp.vec3, device=DEVICE), wp.zeros((4, 32), dtype=wp.vec3, device=DEVICE))
     with pytest.raises(ValueError, match="WorldClouds holds 4 envs"):
         dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, world, 5)
+
+
+def test_occupancy_mode_accepts_the_names_the_docs_use():
+    """The README calls the definitions "paper" and "authors": both are aliases, stored as the canonical name so
+    that equality and the code downstream see one name."""
+    paper = dw.DexRepConfig(occupancy_mode="paper")
+    assert paper.occupancy_mode == "any_point" and paper == dw.DexRepConfig(occupancy_mode="any_point")
+    authors = dataclasses.replace(CFG, occupancy_mode="authors")
+    assert authors.occupancy_mode == "near_center" and authors == dataclasses.replace(CFG, occupancy_mode="near_center")
+    assert dw.DexRepConfig(occupancy_mode="authors") == dw.DexRepConfig.authors()
+    assert hash(paper) == hash(dw.DexRepConfig())
+    with pytest.raises(ValueError, match="occupancy_mode='dense'; use one of .*'paper'") as e:
+        dw.DexRepConfig(occupancy_mode="dense")
+    one_line(e)
