@@ -233,6 +233,7 @@ class WorldClouds:
             self.grid.reserve(total, with_groups=True)
             self.grid_ids = wp.array([self.grid.id], dtype=wp.uint64, device=self.device)
         self.env_slot = wp.array(np.arange(num_envs, dtype=np.int32), dtype=wp.int32, device=self.device)
+        self._checked_counts = False
         self.identity = wp.array(
             np.tile(np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float32), (num_envs, 1)),
             dtype=wp.transform,
@@ -241,16 +242,32 @@ class WorldClouds:
 
     def update(self, points, normals, counts=None):
         """Copy this step's clouds in and rebuild the grid (if any): points, normals (E, max_points) vec3 (or
-        (E, max_points, 3) float32 torch tensors); counts (E,) int32, default all valid. Graph-capturable."""
+        (E, max_points, 3) float32 torch tensors); counts (E,) int32 in [0, max_points], default all valid.
+        Graph-capturable after the first call, which checks the counts (later ones are clamped on the device)."""
         shape = (self.num_clouds, self.max_count)
         points = as_warp(points, wp.vec3, shape, "WorldClouds.update points", self.device)
         normals = as_warp(normals, wp.vec3, shape, "WorldClouds.update normals", self.device)
         if counts is None:
             self.slot_count.fill_(self.max_count)
         else:
-            wp.copy(
-                self.slot_count, as_warp(counts, wp.int32, (self.num_clouds,), "WorldClouds.update counts", self.device)
+            counts = as_warp(counts, wp.int32, (self.num_clouds,), "WorldClouds.update counts", self.device)
+            if not self._checked_counts:  # one host copy, on the first update only: later ones never sync
+                host = counts.numpy()
+                if host.min() < 0 or host.max() > self.max_count:
+                    raise ValueError(
+                        f"WorldClouds.update counts must lie in [0, {self.max_count}] (0 to max_points), "
+                        f"got [{host.min()}, {host.max()}]; pass the number of valid points of each env"
+                    )
+            # clamped on the device every call: a bad count later can never read another env's points or past
+            # the buffer
+            wp.launch(
+                K.clamp_counts_kernel,
+                dim=self.num_clouds,
+                inputs=[counts, self.max_count],
+                outputs=[self.slot_count],
+                device=self.device,
             )
+        self._checked_counts = True
         wp.launch(
             K.stage_world_clouds_kernel,
             dim=shape,

@@ -700,6 +700,14 @@ def gather_local_geo_kernel(
 
 
 @wp.kernel
+def clamp_counts_kernel(counts_in: wp.array(dtype=wp.int32), max_count: int, counts: wp.array(dtype=wp.int32)):
+    """Valid points per env, clamped to [0, max_count]: every kernel trusts slot_count to stay inside its env's
+    slice of the buffer."""
+    e = wp.tid()
+    counts[e] = wp.clamp(counts_in[e], 0, max_count)
+
+
+@wp.kernel
 def stage_world_clouds_kernel(
     points_in: wp.array2d(dtype=wp.vec3),
     normals_in: wp.array2d(dtype=wp.vec3),

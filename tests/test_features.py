@@ -243,6 +243,40 @@ def test_world_clouds_rebuilt_per_step(rng, search):
         check_against_reference(ex, world_set, identity, np.arange(NUM_ENVS), bodies, context=f"step {step}")
 
 
+@pytest.mark.parametrize("occupancy", ["scatter", "block"])
+@pytest.mark.parametrize("search", WORLD_SEARCHES)
+def test_world_clouds_bad_counts_after_the_first_update_are_clamped(rng, search, occupancy):
+    """Counts are checked on the first update() only; later ones are clamped to [0, max_points] on the device: a
+    count above max_points reads neither the next env's points nor (last env) past the buffer, and a negative one
+    reads as an empty cloud -- the same features as the clamped counts."""
+    E, P = 4, 64
+    cfg = dataclasses.replace(PAPER, nearest_search=search)
+    cell = cfg.hash_cell_size if search == "hashgrid" else None
+    hand = _single_body_hand(cfg, rng.uniform(-0.02, 0.02, (8, 3)))
+    pts = rng.uniform(-0.03, 0.03, (E, P, 3))  # every env's cloud around the hand ...
+    pts[0] += [10.0, 0.0, 0.0]  # ... but env 0's, 10 m away: only env 1's points (next in the buffer) are near it
+    nrm = rng.normal(size=(E, P, 3))
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    body_q = to_wp(np.tile([0, 0, 0, 0, 0, 0, 1.0], (E, 1, 1)), wp.transform)
+    outputs = []
+    for counts in ([[P] * E, [2 * P, -3, 40, P + 5]], [[P, 0, 40, P]]):
+        world = dw.WorldClouds(E, P, cell, device=DEVICE)
+        ex = dw.DexRepExtractor(hand, ["probe"], world, E, occupancy_kernel=occupancy)
+        for c in counts:  # the first update is checked (and valid), the later one is not
+            world.update(to_wp(pts, wp.vec3), to_wp(nrm, wp.vec3), to_wp(np.array(c), wp.int32))
+            poison(ex)
+            ex.compute(body_q)
+        outputs.append(
+            [a.numpy() for a in (ex.surface, ex.nearest_index, ex.occupancy, ex.keypoints, world.slot_count)]
+        )
+    near = outputs[0][1]
+    assert (near[:2] == -1).all() and (near[2:] >= 0).any(), f"env 0 or 1 found a point: {near} (seed {SEED})"
+    assert not outputs[0][2][:2].any(), f"env 0 or 1 occupies a voxel (seed {SEED})"
+    for got, want in zip(*outputs):
+        np.testing.assert_array_equal(got, want, err_msg=f"seed {SEED}")
+    np.testing.assert_array_equal(outputs[0][-1], [P, 0, 40, P])
+
+
 def test_nothing_within_sigma_max(rng):
     clouds = object_clouds(rng, PAPER, num_points=128)
     ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 4)

@@ -179,3 +179,17 @@ def test_occupancy_mode_accepts_the_names_the_docs_use():
     with pytest.raises(ValueError, match="occupancy_mode='dense'; use one of .*'paper'") as e:
         dw.DexRepConfig(occupancy_mode="dense")
     one_line(e)
+
+
+@pytest.mark.parametrize("bad", [33, -1])
+def test_world_clouds_counts_out_of_range_are_caught_on_first_update(bad):
+    """A count above max_points would read the next env's points (the last env's, past the buffer); a negative
+    one would read as an empty cloud."""
+    world = dw.WorldClouds(4, 32, None, device=DEVICE)
+    points = wp.zeros((4, 32), dtype=wp.vec3, device=DEVICE)
+    counts = np.array([32, bad, 0, 5], dtype=np.int32)
+    with pytest.raises(
+        ValueError, match=rf"WorldClouds.update counts must lie in \[0, 32\].*got \[{min(bad, 0)}, "
+    ) as e:
+        world.update(points, points, to_wp(counts, wp.int32))
+    one_line(e)
