@@ -38,10 +38,12 @@ def clipped_query(q: wp.vec3, r: float, lower: wp.vec3, upper: wp.vec3):
 
     Every cloud point within r of q lies in that intersection, so querying this smaller cube is exact and
     visits far fewer cells when the keypoint is far from a small object. A negative half-width means the
-    intersection is empty.
+    intersection is empty. The cube is padded before it is clipped: q + r may round below a point exactly r
+    away (on the box's face), which would empty the intersection before any padding of the query could help.
     """
-    lo = wp.max(q - wp.vec3(r), lower)
-    hi = wp.min(q + wp.vec3(r), upper)
+    reach = wp.vec3(r + QUERY_PAD)
+    lo = wp.max(q - reach, lower)
+    hi = wp.min(q + reach, upper)
     half = 0.5 * wp.max(wp.max(hi[0] - lo[0], hi[1] - lo[1]), hi[2] - lo[2])
     if hi[0] < lo[0] or hi[1] < lo[1] or hi[2] < lo[2]:
         half = -1.0

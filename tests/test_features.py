@@ -317,6 +317,60 @@ def test_one_point_cloud_exact_distances(search, occupancy):
     assert occ.sum() == 1 and occ[6, 3, 8] == 1  # floor(p / l_v + 5) = floor(6.3, 3.3, 8.4)
 
 
+def keypoints_at_float32_distances(rng, point, sigma_max):
+    """Keypoints displaced from ``point`` along each axis, both ways, whose float32 distance to it is exactly
+    sigma_max, one float32 step less and one more, with the expected (distance, found). ``point`` is redrawn (in
+    place) until the float32 rounding of q + sigma_max (or q - sigma_max) falls short of it for one of the exact ones:
+    the case where clipping a query cube to the point's bounds before padding it empties the cube."""
+    f = np.float32
+    s = f(sigma_max)
+    steps = {"exact": s, "inside": np.nextafter(s, f(0)), "outside": np.nextafter(s, f(1))}
+    while True:
+        point[:] = rng.uniform(-0.05, 0.05, 3).astype(f)
+        kps, expect, clipped = [], [], False
+        for axis in range(3):
+            for sign in (1.0, -1.0):
+                for name, t in steps.items():
+                    # the float32 q whose difference to the point rounds to t, near point - sign * t
+                    near = f(point[axis] - f(sign) * t)
+                    candidates, lo, hi = [near], near, near
+                    for _ in range(4):
+                        lo, hi = np.nextafter(lo, f(-1)), np.nextafter(hi, f(1))
+                        candidates += [lo, hi]
+                    q = [c for c in candidates if f(f(sign) * f(point[axis] - c)) == t]
+                    if not q:
+                        break
+                    kp = point.astype(f).copy()
+                    kp[axis] = q[0]
+                    kps.append(kp)
+                    expect.append((float(t) if name != "outside" else float(s), name != "outside"))
+                    if name == "exact":
+                        clipped |= bool(f(q[0] + f(sign) * s) * sign < point[axis] * sign)
+        if len(kps) == 18 and clipped:
+            return np.array(kps, dtype=np.float64), expect
+
+
+@pytest.mark.parametrize("search", SEARCHES)
+def test_every_search_finds_a_point_at_exactly_sigma_max(rng, search):
+    """A keypoint exactly sigma_max (in float32) from the cloud's only point finds it, as does one a float32 step
+    closer; one a step farther finds nothing -- the same answer from every search, on either side along each axis.
+    The hash-grid search clipped its query cube to the cloud's bounds before padding it, and the rounding of
+    q + sigma_max then left the point outside the cube."""
+    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search=search)
+    point = np.zeros(3, dtype=np.float32)
+    kps, expect = keypoints_at_float32_distances(rng, point, cfg.sigma_max)
+    clouds = dw.ObjectClouds([point[None].astype(np.float64)], [np.ones((1, 3))], cfg.hash_cell_size, device=DEVICE)
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1)
+    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    poison(ex)
+    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    n = len(kps)
+    where = f"search {search}, point {point.tolist()}, seed {SEED}"
+    found = np.array([e[1] for e in expect])
+    np.testing.assert_array_equal(ex.nearest_index.numpy()[0], np.where(found, 0, -1), err_msg=where)
+    np.testing.assert_allclose(ex.surface.numpy()[0, 3 * n :], [e[0] for e in expect], rtol=1e-7, err_msg=where)
+
+
 @pytest.mark.parametrize("occupancy", features_module.OCCUPANCY_KERNELS)
 @pytest.mark.parametrize("search", SEARCHES)
 def test_points_and_keypoints_on_cell_and_voxel_faces(search, occupancy):
