@@ -113,6 +113,25 @@ def box_distance_sq(q: wp.vec3, lower: wp.vec3, upper: wp.vec3) -> float:
 
 
 @wp.func
+def offset_from(body: wp.transform, offset: wp.vec3, origin: wp.vec3) -> wp.vec3:
+    """The world point ``body * offset`` minus ``origin``, as (p_body - origin) + R_body offset.
+
+    Hand and object may lie far from the world origin, where float32 holds a position only to ~1e-7 of its
+    size (50 m: ~4e-6 m); the difference of two such positions a hand's reach apart is exact, so this keeps
+    the precision of the hand's scale. Forming the world point first, or R^T p - R^T t, does not (two large
+    terms that cancel).
+    """
+    return (wp.transform_get_translation(body) - origin) + wp.quat_rotate(wp.transform_get_rotation(body), offset)
+
+
+@wp.func
+def point_in_frame(body: wp.transform, offset: wp.vec3, frame: wp.transform) -> wp.vec3:
+    """``frame^-1 * body * offset``: R_frame^T (p - t_frame), the difference taken first (see offset_from)."""
+    rel = offset_from(body, offset, wp.transform_get_translation(frame))
+    return wp.quat_rotate_inv(wp.transform_get_rotation(frame), rel)
+
+
+@wp.func
 def keypoint_in_cloud_frame(
     body_q: wp.array2d(dtype=wp.transform),
     keypoint_body: wp.array(dtype=wp.int32),
@@ -121,9 +140,8 @@ def keypoint_in_cloud_frame(
     e: int,
     j: int,
 ) -> wp.vec3:
-    """Keypoint j of env e in the frame of the env's cloud (where the scans compare it with the points)."""
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
-    return wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+    """Keypoint j of env e in the frame of the env's cloud (where the searches compare it with the points)."""
+    return point_in_frame(body_q[e, keypoint_body[j]], keypoint_offset[j], cloud_to_world[e])
 
 
 @wp.kernel
@@ -361,8 +379,7 @@ def nearest_chunks_block_kernel(
     n = keypoint_body.shape[0]
     s = env_slot[e]
     to_world = cloud_to_world[e]
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
-    q = wp.transform_point(wp.transform_inverse(to_world), kp)
+    q = keypoint_in_cloud_frame(body_q, keypoint_body, keypoint_offset, cloud_to_world, e, j)
     best = int(-1)
     best_d2 = FLOAT_MAX
     bound = sigma_max * sigma_max
@@ -397,7 +414,7 @@ def nearest_chunks_block_kernel(
             else:
                 searching = False
     if lane == 0:
-        keypoints_world[e, j] = kp
+        keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
         store_nearest(e, j, n, best, best_d2, s, to_world, cloud_normals, slot_start, sigma_max, distance_scale,
                       normals_first, surface, nearest_local)  # fmt: skip
 
@@ -469,12 +486,11 @@ def surface_kernel(
     """
     e, j = wp.tid()
     n = keypoint_body.shape[0]
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
-    keypoints_world[e, j] = kp
+    keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
 
     s = env_slot[e]
     to_world = cloud_to_world[e]
-    q = wp.transform_point(wp.transform_inverse(to_world), kp)
+    q = keypoint_in_cloud_frame(body_q, keypoint_body, keypoint_offset, cloud_to_world, e, j)
 
     best = int(-1)
     best_d2 = FLOAT_MAX
@@ -559,6 +575,17 @@ def near_center_voxel(p: wp.vec3, voxel_size: float, resolution: int, k: int) ->
     return -1
 
 
+@wp.func
+def cloud_to_anchor_transform(to_world: wp.transform, body: wp.transform, anchor_offset: wp.transform) -> wp.transform:
+    """``(body * anchor_offset)^-1 * to_world``: the cloud frame seen from the anchor, its translation
+    R_anchor^T (t_cloud - t_anchor) with the difference taken first (see offset_from)."""
+    q_anchor = wp.transform_get_rotation(body) * wp.transform_get_rotation(anchor_offset)
+    rel = offset_from(body, wp.transform_get_translation(anchor_offset), wp.transform_get_translation(to_world))
+    return wp.transform(
+        -wp.quat_rotate_inv(q_anchor, rel), wp.quat_inverse(q_anchor) * wp.transform_get_rotation(to_world)
+    )
+
+
 @wp.kernel
 def cloud_to_anchor_kernel(
     cloud_to_world: wp.array(dtype=wp.transform),
@@ -570,8 +597,7 @@ def cloud_to_anchor_kernel(
     """One thread per env: the transform from the env's cloud frame to the occupancy grid's anchor frame (once
     per env, not once per point in the scatter)."""
     e = wp.tid()
-    anchor = body_q[e, anchor_body] * anchor_offset
-    cloud_to_anchor[e] = wp.transform_inverse(anchor) * cloud_to_world[e]
+    cloud_to_anchor[e] = cloud_to_anchor_transform(cloud_to_world[e], body_q[e, anchor_body], anchor_offset)
 
 
 @wp.kernel
@@ -649,7 +675,7 @@ def occupancy_block_kernel(num_voxels: int):
         start = slot_start[s]
         count = slot_count[s]
         # the cloud-to-anchor transform, once per thread (cheap; saves cloud_to_anchor_kernel's launch)
-        to_anchor = wp.transform_inverse(body_q[e, anchor_body] * anchor_offset) * cloud_to_world[e]
+        to_anchor = cloud_to_anchor_transform(cloud_to_world[e], body_q[e, anchor_body], anchor_offset)
         grid = wp.tile_zeros(shape=(1, tile_voxels), dtype=wp.float32, storage="shared")
         base = int(0)
         while base < count:  # the same trip count in every thread

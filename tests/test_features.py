@@ -47,8 +47,9 @@ def env_cloud(clouds: dw.ObjectClouds, k: int):
     return clouds.points.numpy()[s : s + c].astype(np.float64), clouds.normals.numpy()[s : s + c].astype(np.float64)
 
 
-def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context=""):
-    """Compare every output of ``ex`` (after compute) with the reference, env by env."""
+def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context="", keypoint_atol=2e-6):
+    """Compare every output of ``ex`` (after compute) with the reference, env by env. ``keypoint_atol`` bounds the
+    error of the world keypoints, which float32 holds only to ~1e-7 of their distance from the origin."""
     cfg = ex.config
     msg = f"seed {SEED} {context}"
     surface, occ, near = ex.surface.numpy(), ex.occupancy.numpy(), ex.nearest_index.numpy()
@@ -63,7 +64,7 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
         pts, nrm = env_cloud(clouds, ids[e])
         r = ref.dexrep_env(pts, nrm, obj[e], bodies[e], kp_body, kp_off, ex.anchor_body, anchor_off, cfg)
         where = f"env {e} object {ids[e]} {msg}"
-        np.testing.assert_allclose(kps[e], r["keypoints"], atol=2e-6, err_msg=where)
+        np.testing.assert_allclose(kps[e], r["keypoints"], atol=keypoint_atol, err_msg=where)
         if cfg.surface_layout == "normals_first":
             normals, dist = surface[e, : 3 * n].reshape(n, 3), surface[e, 3 * n :]
         else:
@@ -144,6 +145,32 @@ def test_random_scenes_match_reference(rng, cfg, grids, occupancy):
         check_against_reference(ex, clouds, obj, ids, bodies, features, context=f"round {round_}")
     assert (ex.nearest_index.numpy() >= 0).any() and (ex.nearest_index.numpy() == -1).any(), "scene lacks a case"
     assert ex.occupancy.numpy().any(), "scene never occupies a voxel"
+
+
+@pytest.mark.parametrize("cfg, occupancy", [(PAPER, "block"), (AUTHORS, "scatter")], ids=["paper", "authors"])
+@pytest.mark.parametrize("offset", [50.0, 1000.0])
+@pytest.mark.parametrize("search", SEARCHES)
+def test_scenes_far_from_the_origin_match_the_reference(rng, search, offset, cfg, occupancy):
+    """Hand and object 50 m and 1 km from the origin: distances, normals and occupancy as exact as near it. The
+    keypoints reach the object frame as R^T (p - t) and the anchor frame likewise, not as R^T p - R^T t, whose two
+    large terms cancel (50 m: ~2e-5 m off). The reference gets the float32 poses the kernels see; only the world
+    keypoints themselves carry float32's rounding at that distance."""
+    cfg = dataclasses.replace(cfg, nearest_search=search)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
+    clouds = object_clouds(rng, cfg, num_points=512)
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, 16, occupancy_kernel=occupancy)
+    obj, ids, bodies = random_scene(rng, 16, clouds.num_clouds)
+    shift = rng.normal(size=3)
+    shift *= offset / np.linalg.norm(shift)
+    obj[:, :3] += shift
+    bodies[..., :3] += shift
+    obj, bodies = (a.astype(np.float32).astype(np.float64) for a in (obj, bodies))
+    poison(ex)
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    keypoint_atol = 2e-6 + float(np.spacing(np.float32(np.abs(bodies[..., :3]).max() + 0.1)))
+    context = f"{search}, {offset} m away"
+    check_against_reference(ex, clouds, obj, ids, bodies, context=context, keypoint_atol=keypoint_atol)
+    assert (ex.nearest_index.numpy() >= 0).any() and ex.occupancy.numpy().any(), "scene lacks a case"
 
 
 def test_torch_inputs_and_per_env_features(rng):
