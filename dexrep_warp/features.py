@@ -165,10 +165,15 @@ class DexRepExtractor:
     def _check_values_once(self, body_q, env_slot, cloud_to_world):
         # One host copy on the first call only: the step itself never syncs.
         what = f"DexRepExtractor(hand={self.hand.name!r}).compute"
-        if not np.isfinite(body_q.numpy()).all():
+        bodies, objects = body_q.numpy(), cloud_to_world.numpy()
+        if not np.isfinite(bodies).all():
             raise ValueError(f"{what}: body_q has non-finite poses; check the simulation state before the first call")
-        if not np.isfinite(cloud_to_world.numpy()).all():
+        if not np.isfinite(objects).all():
             raise ValueError(f"{what}: object_pose has non-finite entries")
+        # the kernels normalise quaternions; a zero one is no rotation (later calls read it as nothing near)
+        for name, poses in (("body_q", bodies), ("object_pose", objects)):
+            if (np.linalg.norm(poses[..., 3:7], axis=-1) < 1e-12).any():
+                raise ValueError(f"{what}: {name} has zero-length quaternions; pass (x, y, z, w) rotations")
         ids = env_slot.numpy()
         if ids.min() < 0 or ids.max() >= self.clouds.num_clouds:
             raise ValueError(
@@ -182,6 +187,8 @@ class DexRepExtractor:
 
         body_q: (E, B) transforms of every body of each env (or Newton's flat (E * B,) body_q).
         object_pose: (E,) object transforms, object_id: (E,) int32 -- for ObjectClouds only.
+        Quaternions need not be of unit length (the kernels normalise them); a zero one is rejected like a
+        non-finite pose on the first call and reads as nothing near after.
         Launches only (no host sync after the first call), so it can be captured in a CUDA graph.
         """
         body_q, env_slot, cloud_to_world = self._bind_inputs(body_q, object_pose, object_id)

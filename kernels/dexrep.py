@@ -13,7 +13,8 @@ Conventions shared by every kernel:
   occupancy scatters read only the flat buffer (``slot_start``/``slot_count``), no grid. The chunked search reads
   a reordered copy of the rigid clouds (``chunk_points``, with each point's index in its cloud in
   ``chunk_point_local``) cut into spatially compact chunks with bounding boxes (``dexrep_warp.clouds``).
-* Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
+* Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order, normalised here wherever a pose
+  becomes a rotation (:func:`unit_rotation`); points move between frames as R^T (p - t) (:func:`offset_from`).
 """
 
 import functools
@@ -30,6 +31,28 @@ FLOAT_MAX = wp.constant(3.0e38)
 @wp.func
 def vec3_is_finite(v: wp.vec3) -> bool:
     return wp.isfinite(v[0]) and wp.isfinite(v[1]) and wp.isfinite(v[2])
+
+
+@wp.func
+def unit_rotation(t: wp.transform) -> wp.quat:
+    """The rotation of pose t, normalised: simulators hand over quaternions slightly off unit length, and
+    quat_rotate scales what it rotates by |q|^2 (1 % long: 2 %). A zero quaternion gives NaN (0 / 0, where
+    wp.normalize would return zero), so it reads like a non-finite pose: nothing near."""
+    q = wp.transform_get_rotation(t)
+    return q * (1.0 / wp.length(q))
+
+
+@wp.func
+def keypoint_world(
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    e: int,
+    j: int,
+) -> wp.vec3:
+    """Keypoint j of env e in the world frame."""
+    body = body_q[e, keypoint_body[j]]
+    return wp.transform_get_translation(body) + wp.quat_rotate(unit_rotation(body), keypoint_offset[j])
 
 
 @wp.func
@@ -89,7 +112,7 @@ def store_nearest(
     found = int(-1)
     if local >= 0 and d2 <= sigma_max * sigma_max:
         dist = wp.sqrt(d2)
-        normal = wp.quat_rotate(wp.transform_get_rotation(to_world), cloud_normals[slot_start[s] + local])
+        normal = wp.quat_rotate(unit_rotation(to_world), cloud_normals[slot_start[s] + local])
         found = local
     nearest_local[e, j] = found
     d_out = dist * distance_scale
@@ -121,14 +144,14 @@ def offset_from(body: wp.transform, offset: wp.vec3, origin: wp.vec3) -> wp.vec3
     the precision of the hand's scale. Forming the world point first, or R^T p - R^T t, does not (two large
     terms that cancel).
     """
-    return (wp.transform_get_translation(body) - origin) + wp.quat_rotate(wp.transform_get_rotation(body), offset)
+    return (wp.transform_get_translation(body) - origin) + wp.quat_rotate(unit_rotation(body), offset)
 
 
 @wp.func
 def point_in_frame(body: wp.transform, offset: wp.vec3, frame: wp.transform) -> wp.vec3:
     """``frame^-1 * body * offset``: R_frame^T (p - t_frame), the difference taken first (see offset_from)."""
     rel = offset_from(body, offset, wp.transform_get_translation(frame))
-    return wp.quat_rotate_inv(wp.transform_get_rotation(frame), rel)
+    return wp.quat_rotate_inv(unit_rotation(frame), rel)
 
 
 @wp.func
@@ -414,7 +437,7 @@ def nearest_chunks_block_kernel(
             else:
                 searching = False
     if lane == 0:
-        keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+        keypoints_world[e, j] = keypoint_world(body_q, keypoint_body, keypoint_offset, e, j)
         store_nearest(e, j, n, best, best_d2, s, to_world, cloud_normals, slot_start, sigma_max, distance_scale,
                       normals_first, surface, nearest_local)  # fmt: skip
 
@@ -441,7 +464,7 @@ def surface_from_candidates_kernel(
     """One thread per (env, keypoint): the best of the scan's split candidates (smallest index on ties)."""
     e, j = wp.tid()
     n = keypoint_body.shape[0]
-    keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    keypoints_world[e, j] = keypoint_world(body_q, keypoint_body, keypoint_offset, e, j)
     best = int(-1)
     best_d2 = FLOAT_MAX
     for k in range(candidate_d2.shape[2]):
@@ -486,7 +509,7 @@ def surface_kernel(
     """
     e, j = wp.tid()
     n = keypoint_body.shape[0]
-    keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    keypoints_world[e, j] = keypoint_world(body_q, keypoint_body, keypoint_offset, e, j)
 
     s = env_slot[e]
     to_world = cloud_to_world[e]
@@ -579,11 +602,9 @@ def near_center_voxel(p: wp.vec3, voxel_size: float, resolution: int, k: int) ->
 def cloud_to_anchor_transform(to_world: wp.transform, body: wp.transform, anchor_offset: wp.transform) -> wp.transform:
     """``(body * anchor_offset)^-1 * to_world``: the cloud frame seen from the anchor, its translation
     R_anchor^T (t_cloud - t_anchor) with the difference taken first (see offset_from)."""
-    q_anchor = wp.transform_get_rotation(body) * wp.transform_get_rotation(anchor_offset)
+    q_anchor = unit_rotation(body) * wp.transform_get_rotation(anchor_offset)  # the offset's: built unit, on the host
     rel = offset_from(body, wp.transform_get_translation(anchor_offset), wp.transform_get_translation(to_world))
-    return wp.transform(
-        -wp.quat_rotate_inv(q_anchor, rel), wp.quat_inverse(q_anchor) * wp.transform_get_rotation(to_world)
-    )
+    return wp.transform(-wp.quat_rotate_inv(q_anchor, rel), wp.quat_inverse(q_anchor) * unit_rotation(to_world))
 
 
 @wp.kernel

@@ -173,6 +173,37 @@ def test_scenes_far_from_the_origin_match_the_reference(rng, search, offset, cfg
     assert (ex.nearest_index.numpy() >= 0).any() and ex.occupancy.numpy().any(), "scene lacks a case"
 
 
+@pytest.mark.parametrize("scale", [1.01, 0.97])
+@pytest.mark.parametrize("search", SEARCHES)
+def test_unnormalised_quaternions_give_the_features_of_normalised_ones(rng, search, scale):
+    """Simulators hand over quaternions slightly off unit length; used as they are, a quaternion 1 % long scales
+    every rotated vector by 2 % (3.4 % distance error). The kernels normalise them: every object and body
+    quaternion scaled by 1.01 or 0.97 gives the unit ones' features, with both occupancy kernels."""
+    cfg = dataclasses.replace(PAPER, nearest_search=search)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
+    clouds = object_clouds(rng, cfg, num_points=512)
+    obj, ids, bodies = random_scene(rng, 16, clouds.num_clouds)
+    obj, bodies = (a.astype(np.float32).astype(np.float64) for a in (obj, bodies))
+    scaled_obj, scaled_bodies = obj.copy(), bodies.copy()
+    scaled_obj[:, 3:] *= scale
+    scaled_bodies[..., 3:] *= scale
+    for occupancy in ("scatter", "block"):
+        ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, 16, occupancy_kernel=occupancy)
+        outputs = []
+        for o, b in ((obj, bodies), (scaled_obj, scaled_bodies)):
+            poison(ex)
+            ex.compute(to_wp(b, wp.transform), to_wp(o, wp.transform), to_wp(ids, wp.int32))
+            outputs.append([a.numpy().copy() for a in (ex.surface, ex.nearest_index, ex.keypoints)])
+        where = f"scale {scale}, {search}, {occupancy}, seed {SEED}"
+        (surface, near, kps), (surface_s, near_s, kps_s) = outputs
+        np.testing.assert_allclose(surface_s, surface, atol=1e-6, err_msg=where)
+        np.testing.assert_array_equal(near_s, near, err_msg=where)
+        np.testing.assert_allclose(kps_s, kps, atol=1e-7, err_msg=where)
+        # the occupancy (of the scaled poses, still in ex) against the reference of the unit ones: a point within
+        # float32 rounding of a voxel face may fall either way
+        check_against_reference(ex, clouds, obj, ids, bodies, context=where)
+
+
 def test_torch_inputs_and_per_env_features(rng):
     clouds = object_clouds(rng, PAPER, num_points=256)
     ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, NUM_ENVS)

@@ -136,6 +136,34 @@ def test_nan_after_first_call_yields_empty_features_not_nan(setup):
     np.testing.assert_array_equal(ex.occupancy.numpy(), 0.0)
 
 
+def test_zero_quaternions_are_caught_on_first_call_and_read_as_nothing_near_after(setup):
+    """A zero quaternion is no rotation (normalising it gives NaN): like a non-finite pose, it raises on the first
+    call and reads as 'nothing near' (never NaN features) after."""
+    ex, clouds, obj, ids, bodies = setup
+    args = lambda b, o: (to_wp(b, wp.transform), to_wp(o, wp.transform), to_wp(ids, wp.int32))  # noqa: E731
+    zero_body, zero_obj = bodies.copy(), obj.copy()
+    zero_body[0, :, 3:] = 0.0  # every body of env 0
+    zero_obj[1, 3:] = 0.0  # env 1's object
+    with pytest.raises(ValueError, match="body_q has zero-length quaternions") as e:
+        ex.compute(*args(zero_body, obj))
+    one_line(e)
+    with pytest.raises(ValueError, match="object_pose has zero-length quaternions") as e:
+        ex.compute(*args(bodies, zero_obj))
+    one_line(e)
+    ex.compute(*args(bodies, obj))
+    good = [a.numpy().copy() for a in (ex.surface, ex.nearest_index, ex.occupancy)]
+    ex.compute(*args(zero_body, zero_obj))
+    surface, near, occ = (a.numpy() for a in (ex.surface, ex.nearest_index, ex.occupancy))
+    n = ex.num_keypoints
+    assert np.isfinite(surface).all() and np.isfinite(occ).all()
+    np.testing.assert_array_equal(surface[:2, 3 * n :], 1.0)
+    np.testing.assert_array_equal(surface[:2, : 3 * n], 0.0)
+    np.testing.assert_array_equal(near[:2], -1)
+    np.testing.assert_array_equal(occ[:2], 0.0)
+    for got, want in zip((surface, near, occ), good):  # the other envs are untouched
+        np.testing.assert_array_equal(got[2:], want[2:])
+
+
 def test_bad_local_geo_features(setup):
     ex, clouds, obj, ids, bodies = setup
     with pytest.raises(ValueError, match="call compute\\(\\) first"):
