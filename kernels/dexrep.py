@@ -13,7 +13,8 @@ Conventions shared by every kernel:
   occupancy scatters read only the flat buffer (``slot_start``/``slot_count``), no grid. The chunked search reads
   a reordered copy of the rigid clouds (``chunk_points``, with each point's index in its cloud in
   ``chunk_point_local``) cut into spatially compact chunks with bounding boxes (``dexrep_warp.clouds``).
-* Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order.
+* Transforms are Warp's ``(p, q)`` with quaternions in ``(x, y, z, w)`` order, normalised here wherever a pose
+  becomes a rotation (:func:`unit_rotation`); points move between frames as R^T (p - t) (:func:`offset_from`).
 """
 
 import functools
@@ -33,15 +34,39 @@ def vec3_is_finite(v: wp.vec3) -> bool:
 
 
 @wp.func
+def unit_rotation(t: wp.transform) -> wp.quat:
+    """The rotation of pose t, normalised: simulators hand over quaternions slightly off unit length, and
+    quat_rotate scales what it rotates by |q|^2 (1 % long: 2 %). A zero quaternion gives NaN (0 / 0, where
+    wp.normalize would return zero), so it reads like a non-finite pose: nothing near."""
+    q = wp.transform_get_rotation(t)
+    return q * (1.0 / wp.length(q))
+
+
+@wp.func
+def keypoint_world(
+    body_q: wp.array2d(dtype=wp.transform),
+    keypoint_body: wp.array(dtype=wp.int32),
+    keypoint_offset: wp.array(dtype=wp.vec3),
+    e: int,
+    j: int,
+) -> wp.vec3:
+    """Keypoint j of env e in the world frame."""
+    body = body_q[e, keypoint_body[j]]
+    return wp.transform_get_translation(body) + wp.quat_rotate(unit_rotation(body), keypoint_offset[j])
+
+
+@wp.func
 def clipped_query(q: wp.vec3, r: float, lower: wp.vec3, upper: wp.vec3):
     """Centre and half-width of a cube that covers the cube [q - r, q + r] clipped to a cloud's bounding box.
 
     Every cloud point within r of q lies in that intersection, so querying this smaller cube is exact and
     visits far fewer cells when the keypoint is far from a small object. A negative half-width means the
-    intersection is empty.
+    intersection is empty. The cube is padded before it is clipped: q + r may round below a point exactly r
+    away (on the box's face), which would empty the intersection before any padding of the query could help.
     """
-    lo = wp.max(q - wp.vec3(r), lower)
-    hi = wp.min(q + wp.vec3(r), upper)
+    reach = wp.vec3(r + QUERY_PAD)
+    lo = wp.max(q - reach, lower)
+    hi = wp.min(q + reach, upper)
     half = 0.5 * wp.max(wp.max(hi[0] - lo[0], hi[1] - lo[1]), hi[2] - lo[2])
     if hi[0] < lo[0] or hi[1] < lo[1] or hi[2] < lo[2]:
         half = -1.0
@@ -87,7 +112,7 @@ def store_nearest(
     found = int(-1)
     if local >= 0 and d2 <= sigma_max * sigma_max:
         dist = wp.sqrt(d2)
-        normal = wp.quat_rotate(wp.transform_get_rotation(to_world), cloud_normals[slot_start[s] + local])
+        normal = wp.quat_rotate(unit_rotation(to_world), cloud_normals[slot_start[s] + local])
         found = local
     nearest_local[e, j] = found
     d_out = dist * distance_scale
@@ -111,6 +136,25 @@ def box_distance_sq(q: wp.vec3, lower: wp.vec3, upper: wp.vec3) -> float:
 
 
 @wp.func
+def offset_from(body: wp.transform, offset: wp.vec3, origin: wp.vec3) -> wp.vec3:
+    """The world point ``body * offset`` minus ``origin``, as (p_body - origin) + R_body offset.
+
+    Hand and object may lie far from the world origin, where float32 holds a position only to ~1e-7 of its
+    size (50 m: ~4e-6 m); the difference of two such positions a hand's reach apart is exact, so this keeps
+    the precision of the hand's scale. Forming the world point first, or R^T p - R^T t, does not (two large
+    terms that cancel).
+    """
+    return (wp.transform_get_translation(body) - origin) + wp.quat_rotate(unit_rotation(body), offset)
+
+
+@wp.func
+def point_in_frame(body: wp.transform, offset: wp.vec3, frame: wp.transform) -> wp.vec3:
+    """``frame^-1 * body * offset``: R_frame^T (p - t_frame), the difference taken first (see offset_from)."""
+    rel = offset_from(body, offset, wp.transform_get_translation(frame))
+    return wp.quat_rotate_inv(unit_rotation(frame), rel)
+
+
+@wp.func
 def keypoint_in_cloud_frame(
     body_q: wp.array2d(dtype=wp.transform),
     keypoint_body: wp.array(dtype=wp.int32),
@@ -119,9 +163,8 @@ def keypoint_in_cloud_frame(
     e: int,
     j: int,
 ) -> wp.vec3:
-    """Keypoint j of env e in the frame of the env's cloud (where the scans compare it with the points)."""
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
-    return wp.transform_point(wp.transform_inverse(cloud_to_world[e]), kp)
+    """Keypoint j of env e in the frame of the env's cloud (where the searches compare it with the points)."""
+    return point_in_frame(body_q[e, keypoint_body[j]], keypoint_offset[j], cloud_to_world[e])
 
 
 @wp.kernel
@@ -359,8 +402,7 @@ def nearest_chunks_block_kernel(
     n = keypoint_body.shape[0]
     s = env_slot[e]
     to_world = cloud_to_world[e]
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
-    q = wp.transform_point(wp.transform_inverse(to_world), kp)
+    q = keypoint_in_cloud_frame(body_q, keypoint_body, keypoint_offset, cloud_to_world, e, j)
     best = int(-1)
     best_d2 = FLOAT_MAX
     bound = sigma_max * sigma_max
@@ -395,7 +437,7 @@ def nearest_chunks_block_kernel(
             else:
                 searching = False
     if lane == 0:
-        keypoints_world[e, j] = kp
+        keypoints_world[e, j] = keypoint_world(body_q, keypoint_body, keypoint_offset, e, j)
         store_nearest(e, j, n, best, best_d2, s, to_world, cloud_normals, slot_start, sigma_max, distance_scale,
                       normals_first, surface, nearest_local)  # fmt: skip
 
@@ -422,7 +464,7 @@ def surface_from_candidates_kernel(
     """One thread per (env, keypoint): the best of the scan's split candidates (smallest index on ties)."""
     e, j = wp.tid()
     n = keypoint_body.shape[0]
-    keypoints_world[e, j] = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
+    keypoints_world[e, j] = keypoint_world(body_q, keypoint_body, keypoint_offset, e, j)
     best = int(-1)
     best_d2 = FLOAT_MAX
     for k in range(candidate_d2.shape[2]):
@@ -467,12 +509,11 @@ def surface_kernel(
     """
     e, j = wp.tid()
     n = keypoint_body.shape[0]
-    kp = wp.transform_point(body_q[e, keypoint_body[j]], keypoint_offset[j])
-    keypoints_world[e, j] = kp
+    keypoints_world[e, j] = keypoint_world(body_q, keypoint_body, keypoint_offset, e, j)
 
     s = env_slot[e]
     to_world = cloud_to_world[e]
-    q = wp.transform_point(wp.transform_inverse(to_world), kp)
+    q = keypoint_in_cloud_frame(body_q, keypoint_body, keypoint_offset, cloud_to_world, e, j)
 
     best = int(-1)
     best_d2 = FLOAT_MAX
@@ -557,6 +598,15 @@ def near_center_voxel(p: wp.vec3, voxel_size: float, resolution: int, k: int) ->
     return -1
 
 
+@wp.func
+def cloud_to_anchor_transform(to_world: wp.transform, body: wp.transform, anchor_offset: wp.transform) -> wp.transform:
+    """``(body * anchor_offset)^-1 * to_world``: the cloud frame seen from the anchor, its translation
+    R_anchor^T (t_cloud - t_anchor) with the difference taken first (see offset_from)."""
+    q_anchor = unit_rotation(body) * wp.transform_get_rotation(anchor_offset)  # the offset's: built unit, on the host
+    rel = offset_from(body, wp.transform_get_translation(anchor_offset), wp.transform_get_translation(to_world))
+    return wp.transform(-wp.quat_rotate_inv(q_anchor, rel), wp.quat_inverse(q_anchor) * unit_rotation(to_world))
+
+
 @wp.kernel
 def cloud_to_anchor_kernel(
     cloud_to_world: wp.array(dtype=wp.transform),
@@ -568,8 +618,7 @@ def cloud_to_anchor_kernel(
     """One thread per env: the transform from the env's cloud frame to the occupancy grid's anchor frame (once
     per env, not once per point in the scatter)."""
     e = wp.tid()
-    anchor = body_q[e, anchor_body] * anchor_offset
-    cloud_to_anchor[e] = wp.transform_inverse(anchor) * cloud_to_world[e]
+    cloud_to_anchor[e] = cloud_to_anchor_transform(cloud_to_world[e], body_q[e, anchor_body], anchor_offset)
 
 
 @wp.kernel
@@ -647,7 +696,7 @@ def occupancy_block_kernel(num_voxels: int):
         start = slot_start[s]
         count = slot_count[s]
         # the cloud-to-anchor transform, once per thread (cheap; saves cloud_to_anchor_kernel's launch)
-        to_anchor = wp.transform_inverse(body_q[e, anchor_body] * anchor_offset) * cloud_to_world[e]
+        to_anchor = cloud_to_anchor_transform(cloud_to_world[e], body_q[e, anchor_body], anchor_offset)
         grid = wp.tile_zeros(shape=(1, tile_voxels), dtype=wp.float32, storage="shared")
         base = int(0)
         while base < count:  # the same trip count in every thread
@@ -697,6 +746,14 @@ def gather_local_geo_kernel(
             row = slot_start[env_slot[e]] + i
         value = point_features[row, c]
     local_geo[e, j * dim + c] = value
+
+
+@wp.kernel
+def clamp_counts_kernel(counts_in: wp.array(dtype=wp.int32), max_count: int, counts: wp.array(dtype=wp.int32)):
+    """Valid points per env, clamped to [0, max_count]: every kernel trusts slot_count to stay inside its env's
+    slice of the buffer."""
+    e = wp.tid()
+    counts[e] = wp.clamp(counts_in[e], 0, max_count)
 
 
 @wp.kernel

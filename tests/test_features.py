@@ -47,8 +47,9 @@ def env_cloud(clouds: dw.ObjectClouds, k: int):
     return clouds.points.numpy()[s : s + c].astype(np.float64), clouds.normals.numpy()[s : s + c].astype(np.float64)
 
 
-def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context=""):
-    """Compare every output of ``ex`` (after compute) with the reference, env by env."""
+def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context="", keypoint_atol=2e-6):
+    """Compare every output of ``ex`` (after compute) with the reference, env by env. ``keypoint_atol`` bounds the
+    error of the world keypoints, which float32 holds only to ~1e-7 of their distance from the origin."""
     cfg = ex.config
     msg = f"seed {SEED} {context}"
     surface, occ, near = ex.surface.numpy(), ex.occupancy.numpy(), ex.nearest_index.numpy()
@@ -63,7 +64,7 @@ def check_against_reference(ex, clouds, obj, ids, bodies, features=None, context
         pts, nrm = env_cloud(clouds, ids[e])
         r = ref.dexrep_env(pts, nrm, obj[e], bodies[e], kp_body, kp_off, ex.anchor_body, anchor_off, cfg)
         where = f"env {e} object {ids[e]} {msg}"
-        np.testing.assert_allclose(kps[e], r["keypoints"], atol=2e-6, err_msg=where)
+        np.testing.assert_allclose(kps[e], r["keypoints"], atol=keypoint_atol, err_msg=where)
         if cfg.surface_layout == "normals_first":
             normals, dist = surface[e, : 3 * n].reshape(n, 3), surface[e, 3 * n :]
         else:
@@ -144,6 +145,63 @@ def test_random_scenes_match_reference(rng, cfg, grids, occupancy):
         check_against_reference(ex, clouds, obj, ids, bodies, features, context=f"round {round_}")
     assert (ex.nearest_index.numpy() >= 0).any() and (ex.nearest_index.numpy() == -1).any(), "scene lacks a case"
     assert ex.occupancy.numpy().any(), "scene never occupies a voxel"
+
+
+@pytest.mark.parametrize("cfg, occupancy", [(PAPER, "block"), (AUTHORS, "scatter")], ids=["paper", "authors"])
+@pytest.mark.parametrize("offset", [50.0, 1000.0])
+@pytest.mark.parametrize("search", SEARCHES)
+def test_scenes_far_from_the_origin_match_the_reference(rng, search, offset, cfg, occupancy):
+    """Hand and object 50 m and 1 km from the origin: distances, normals and occupancy as exact as near it. The
+    keypoints reach the object frame as R^T (p - t) and the anchor frame likewise, not as R^T p - R^T t, whose two
+    large terms cancel (50 m: ~2e-5 m off). The reference gets the float32 poses the kernels see; only the world
+    keypoints themselves carry float32's rounding at that distance."""
+    cfg = dataclasses.replace(cfg, nearest_search=search)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
+    clouds = object_clouds(rng, cfg, num_points=512)
+    ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, 16, occupancy_kernel=occupancy)
+    obj, ids, bodies = random_scene(rng, 16, clouds.num_clouds)
+    shift = rng.normal(size=3)
+    shift *= offset / np.linalg.norm(shift)
+    obj[:, :3] += shift
+    bodies[..., :3] += shift
+    obj, bodies = (a.astype(np.float32).astype(np.float64) for a in (obj, bodies))
+    poison(ex)
+    ex.compute(to_wp(bodies, wp.transform), to_wp(obj, wp.transform), to_wp(ids, wp.int32))
+    keypoint_atol = 2e-6 + float(np.spacing(np.float32(np.abs(bodies[..., :3]).max() + 0.1)))
+    context = f"{search}, {offset} m away"
+    check_against_reference(ex, clouds, obj, ids, bodies, context=context, keypoint_atol=keypoint_atol)
+    assert (ex.nearest_index.numpy() >= 0).any() and ex.occupancy.numpy().any(), "scene lacks a case"
+
+
+@pytest.mark.parametrize("scale", [1.01, 0.97])
+@pytest.mark.parametrize("search", SEARCHES)
+def test_unnormalised_quaternions_give_the_features_of_normalised_ones(rng, search, scale):
+    """Simulators hand over quaternions slightly off unit length; used as they are, a quaternion 1 % long scales
+    every rotated vector by 2 % (3.4 % distance error). The kernels normalise them: every object and body
+    quaternion scaled by 1.01 or 0.97 gives the unit ones' features, with both occupancy kernels."""
+    cfg = dataclasses.replace(PAPER, nearest_search=search)
+    hand = dataclasses.replace(dw.SHADOW_HAND, config=cfg)
+    clouds = object_clouds(rng, cfg, num_points=512)
+    obj, ids, bodies = random_scene(rng, 16, clouds.num_clouds)
+    obj, bodies = (a.astype(np.float32).astype(np.float64) for a in (obj, bodies))
+    scaled_obj, scaled_bodies = obj.copy(), bodies.copy()
+    scaled_obj[:, 3:] *= scale
+    scaled_bodies[..., 3:] *= scale
+    for occupancy in ("scatter", "block"):
+        ex = dw.DexRepExtractor(hand, BODY_NAMES, clouds, 16, occupancy_kernel=occupancy)
+        outputs = []
+        for o, b in ((obj, bodies), (scaled_obj, scaled_bodies)):
+            poison(ex)
+            ex.compute(to_wp(b, wp.transform), to_wp(o, wp.transform), to_wp(ids, wp.int32))
+            outputs.append([a.numpy().copy() for a in (ex.surface, ex.nearest_index, ex.keypoints)])
+        where = f"scale {scale}, {search}, {occupancy}, seed {SEED}"
+        (surface, near, kps), (surface_s, near_s, kps_s) = outputs
+        np.testing.assert_allclose(surface_s, surface, atol=1e-6, err_msg=where)
+        np.testing.assert_array_equal(near_s, near, err_msg=where)
+        np.testing.assert_allclose(kps_s, kps, atol=1e-7, err_msg=where)
+        # the occupancy (of the scaled poses, still in ex) against the reference of the unit ones: a point within
+        # float32 rounding of a voxel face may fall either way
+        check_against_reference(ex, clouds, obj, ids, bodies, context=where)
 
 
 def test_torch_inputs_and_per_env_features(rng):
@@ -243,6 +301,40 @@ def test_world_clouds_rebuilt_per_step(rng, search):
         check_against_reference(ex, world_set, identity, np.arange(NUM_ENVS), bodies, context=f"step {step}")
 
 
+@pytest.mark.parametrize("occupancy", ["scatter", "block"])
+@pytest.mark.parametrize("search", WORLD_SEARCHES)
+def test_world_clouds_bad_counts_after_the_first_update_are_clamped(rng, search, occupancy):
+    """Counts are checked on the first update() only; later ones are clamped to [0, max_points] on the device: a
+    count above max_points reads neither the next env's points nor (last env) past the buffer, and a negative one
+    reads as an empty cloud -- the same features as the clamped counts."""
+    E, P = 4, 64
+    cfg = dataclasses.replace(PAPER, nearest_search=search)
+    cell = cfg.hash_cell_size if search == "hashgrid" else None
+    hand = _single_body_hand(cfg, rng.uniform(-0.02, 0.02, (8, 3)))
+    pts = rng.uniform(-0.03, 0.03, (E, P, 3))  # every env's cloud around the hand ...
+    pts[0] += [10.0, 0.0, 0.0]  # ... but env 0's, 10 m away: only env 1's points (next in the buffer) are near it
+    nrm = rng.normal(size=(E, P, 3))
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    body_q = to_wp(np.tile([0, 0, 0, 0, 0, 0, 1.0], (E, 1, 1)), wp.transform)
+    outputs = []
+    for counts in ([[P] * E, [2 * P, -3, 40, P + 5]], [[P, 0, 40, P]]):
+        world = dw.WorldClouds(E, P, cell, device=DEVICE)
+        ex = dw.DexRepExtractor(hand, ["probe"], world, E, occupancy_kernel=occupancy)
+        for c in counts:  # the first update is checked (and valid), the later one is not
+            world.update(to_wp(pts, wp.vec3), to_wp(nrm, wp.vec3), to_wp(np.array(c), wp.int32))
+            poison(ex)
+            ex.compute(body_q)
+        outputs.append(
+            [a.numpy() for a in (ex.surface, ex.nearest_index, ex.occupancy, ex.keypoints, world.slot_count)]
+        )
+    near = outputs[0][1]
+    assert (near[:2] == -1).all() and (near[2:] >= 0).any(), f"env 0 or 1 found a point: {near} (seed {SEED})"
+    assert not outputs[0][2][:2].any(), f"env 0 or 1 occupies a voxel (seed {SEED})"
+    for got, want in zip(*outputs):
+        np.testing.assert_array_equal(got, want, err_msg=f"seed {SEED}")
+    np.testing.assert_array_equal(outputs[0][-1], [P, 0, 40, P])
+
+
 def test_nothing_within_sigma_max(rng):
     clouds = object_clouds(rng, PAPER, num_points=128)
     ex = dw.DexRepExtractor(dw.SHADOW_HAND, BODY_NAMES, clouds, 4)
@@ -281,6 +373,60 @@ def test_one_point_cloud_exact_distances(search, occupancy):
     np.testing.assert_allclose(ex.surface.numpy()[0, :3], [0, 0, 1])  # normal was normalised
     occ = ex.occupancy.numpy()[0].reshape(10, 10, 10)
     assert occ.sum() == 1 and occ[6, 3, 8] == 1  # floor(p / l_v + 5) = floor(6.3, 3.3, 8.4)
+
+
+def keypoints_at_float32_distances(rng, point, sigma_max):
+    """Keypoints displaced from ``point`` along each axis, both ways, whose float32 distance to it is exactly
+    sigma_max, one float32 step less and one more, with the expected (distance, found). ``point`` is redrawn (in
+    place) until the float32 rounding of q + sigma_max (or q - sigma_max) falls short of it for one of the exact ones:
+    the case where clipping a query cube to the point's bounds before padding it empties the cube."""
+    f = np.float32
+    s = f(sigma_max)
+    steps = {"exact": s, "inside": np.nextafter(s, f(0)), "outside": np.nextafter(s, f(1))}
+    while True:
+        point[:] = rng.uniform(-0.05, 0.05, 3).astype(f)
+        kps, expect, clipped = [], [], False
+        for axis in range(3):
+            for sign in (1.0, -1.0):
+                for name, t in steps.items():
+                    # the float32 q whose difference to the point rounds to t, near point - sign * t
+                    near = f(point[axis] - f(sign) * t)
+                    candidates, lo, hi = [near], near, near
+                    for _ in range(4):
+                        lo, hi = np.nextafter(lo, f(-1)), np.nextafter(hi, f(1))
+                        candidates += [lo, hi]
+                    q = [c for c in candidates if f(f(sign) * f(point[axis] - c)) == t]
+                    if not q:
+                        break
+                    kp = point.astype(f).copy()
+                    kp[axis] = q[0]
+                    kps.append(kp)
+                    expect.append((float(t) if name != "outside" else float(s), name != "outside"))
+                    if name == "exact":
+                        clipped |= bool(f(q[0] + f(sign) * s) * sign < point[axis] * sign)
+        if len(kps) == 18 and clipped:
+            return np.array(kps, dtype=np.float64), expect
+
+
+@pytest.mark.parametrize("search", SEARCHES)
+def test_every_search_finds_a_point_at_exactly_sigma_max(rng, search):
+    """A keypoint exactly sigma_max (in float32) from the cloud's only point finds it, as does one a float32 step
+    closer; one a step farther finds nothing -- the same answer from every search, on either side along each axis.
+    The hash-grid search clipped its query cube to the cloud's bounds before padding it, and the rounding of
+    q + sigma_max then left the point outside the cube."""
+    cfg = dw.DexRepConfig(sigma_max=0.1, voxel_size=0.01, normalize_distance=False, nearest_search=search)
+    point = np.zeros(3, dtype=np.float32)
+    kps, expect = keypoints_at_float32_distances(rng, point, cfg.sigma_max)
+    clouds = dw.ObjectClouds([point[None].astype(np.float64)], [np.ones((1, 3))], cfg.hash_cell_size, device=DEVICE)
+    ex = dw.DexRepExtractor(_single_body_hand(cfg, kps), ["probe"], clouds, 1)
+    identity = np.array([[0, 0, 0, 0, 0, 0, 1.0]])
+    poison(ex)
+    ex.compute(to_wp(identity[None], wp.transform), to_wp(identity, wp.transform), to_wp(np.zeros(1), wp.int32))
+    n = len(kps)
+    where = f"search {search}, point {point.tolist()}, seed {SEED}"
+    found = np.array([e[1] for e in expect])
+    np.testing.assert_array_equal(ex.nearest_index.numpy()[0], np.where(found, 0, -1), err_msg=where)
+    np.testing.assert_allclose(ex.surface.numpy()[0, 3 * n :], [e[0] for e in expect], rtol=1e-7, err_msg=where)
 
 
 @pytest.mark.parametrize("occupancy", features_module.OCCUPANCY_KERNELS)
