@@ -428,16 +428,17 @@ def test_authors_object_scale_and_hand_gravity_compensation(env, encoder_path):
         points = c.points.numpy()[c.starts_host[k] : c.starts_host[k] + c.counts_host[k]]
         np.testing.assert_allclose(points, s * read_surface_points(usd)[0], rtol=1e-6, atol=1e-7)
         assert 0.9 * 0.0486 < np.linalg.norm(points, axis=1).max() <= 0.0486 * (1 + 1e-6)
-        # world k holds object k in both envs (round-robin build); the object is Newton's and MuJoCo's last body
-        mass = [e.model.body_mass.numpy().reshape(E, -1)[k, -1] for e in (sc, real)]
+        # a world holding object k in each env (objects are re-drawn at resets); the object is the last body
+        w = [int((e.object_id == k).nonzero()[0]) for e in (sc, real)]
+        mass = [e.model.body_mass.numpy().reshape(E, -1)[w_, -1] for e, w_ in zip((sc, real), w)]
         assert mass[0] == pytest.approx(s**3 * mass[1], rel=1e-5)
-        inertia = [e.solver.mjw_model.body_inertia.numpy()[k, -1] for e in (sc, real)]
+        inertia = [e.solver.mjw_model.body_inertia.numpy()[w_, -1] for e, w_ in zip((sc, real), w)]
         np.testing.assert_allclose(inertia[0], s**5 * inertia[1], rtol=1e-4)
-        m = real.solver.mjw_model
-        geoms = (m.geom_bodyid.numpy() == m.geom_bodyid.numpy().max()) & (m.geom_dataid.numpy()[k] >= 0)
-        bound = [e.solver.mjw_model.geom_rbound.numpy()[k][geoms] for e in (sc, real)]
+        object_geoms = real.solver.mjw_model.geom_bodyid.numpy() == real.solver.mjw_model.geom_bodyid.numpy().max()
+        geoms = [object_geoms & (e.solver.mjw_model.geom_dataid.numpy()[w_] >= 0) for e, w_ in zip((sc, real), w)]
+        bound = [e.solver.mjw_model.geom_rbound.numpy()[w_][g] for e, w_, g in zip((sc, real), w, geoms)]
         np.testing.assert_allclose(bound[0], s * bound[1], rtol=1e-4)
-        np.testing.assert_allclose(sc.solver.mjw_model.geom_friction.numpy()[k][geoms][:, 0], 0.8)
+        np.testing.assert_allclose(sc.solver.mjw_model.geom_friction.numpy()[w[0]][geoms[0]][:, 0], 0.8)
     gravcomp = sc.solver.mjw_model.body_gravcomp.numpy()[0]
     assert (gravcomp[1:-1] == 1.0).all() and gravcomp[-1] == 0.0  # world body, hand bodies, object
     # hold the default pose for half a second: the wrist stays at its target (without compensation it sags ~0.1 rad)
