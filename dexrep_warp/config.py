@@ -127,33 +127,6 @@ class HandSpec:
     def num_keypoints(self) -> int:
         return len(self.keypoints)
 
-    def with_config(self, **changes) -> HandSpec:
-        return dataclasses.replace(self, config=dataclasses.replace(self.config, **changes))
-
-
-def _shadow_hand() -> HandSpec:
-    # REFERENCE.md section 1: 5 fingertips (distal origin + 2 cm along the link's +z), then 15 link origins.
-    fingers = ("ff", "mf", "rf", "lf", "th")
-    tips = tuple(Keypoint(f"{f}distal", (0.0, 0.0, 0.02)) for f in fingers)
-    origins = tuple(Keypoint(f"{f}distal") for f in fingers) + tuple(Keypoint(f"{f}middle") for f in fingers)
-    bases = tuple(Keypoint(name) for name in ("ffproximal", "mfproximal", "rfproximal", "lfmetacarpal", "thproximal"))
-    return HandSpec(
-        name="shadow",
-        keypoints=tips + origins + bases,
-        # REFERENCE.md gives (0, 0.045, 0). In this model's link frames (the OpenAI MJCF, as converted) +y is the
-        # back of the hand: an object resting on the palm sits at y = -0.043 .. -0.071 of mfproximal (measured in
-        # the reorientation env), and +0.045 put the grid under the hand (empty in every env). So: the palm side.
-        anchor=Keypoint("mfproximal", (0.0, -0.045, 0.0)),
-        config=DexRepConfig.paper("reorient"),
-    )
-
-
-SHADOW_HAND = _shadow_hand()
-
-HAND_SPECS: dict[str, HandSpec] = {SHADOW_HAND.name: SHADOW_HAND}
-
-
-def get_hand_spec(name: str) -> HandSpec:
-    if name not in HAND_SPECS:
-        raise ValueError(f"unknown hand {name!r}; known hands: {sorted(HAND_SPECS)} (add a HandSpec to HAND_SPECS)")
-    return HAND_SPECS[name]
+    def with_config(self, config: DexRepConfig | None = None, **changes) -> HandSpec:
+        """This spec with another feature config (``config``) and/or some of its fields changed."""
+        return dataclasses.replace(self, config=dataclasses.replace(config or self.config, **changes))

@@ -1,73 +1,55 @@
-"""rsl-rl PPO configurations per task (dicts, as rsl-rl 6.1's OnPolicyRunner takes them)."""
+"""PPO presets per task, as ``dexrep_warp.rl.RunnerCfg`` instances.
+
+``isaaclab`` (the default): Isaac Lab's rsl-rl settings for its Shadow-hand reorientation (``ShadowHandPPORunnerCfg``):
+16 steps per env and iteration, running observation normalisation, MLP [512, 512, 256, 128], initial std 1.0, lr 5e-4
+adaptive on KL 0.016, gamma 0.99, lambda 0.95, entropy 0.005, value-loss coefficient 1 with value clipping, 5 epochs x 4
+mini-batches, grad norm 1 -- with the DexRep per-group encoders in front of the MLP.
+
+``paper``: the authors' PPO (docs/paper_fidelity.md): 8 steps per env, no observation normalisation, MLP [512, 512,
+128], initial std 0.8, lr 3e-4, gamma 0.96, no entropy bonus, value-loss coefficient 2 without value clipping. It does
+not learn this task on Newton (docs/results.md).
+
+Both: one Linear -> 128 encoder per observation group, LayerNorm after the DexRep ones, Local-Geo standardised by
+running statistics before its encoder (the authors' BatchNorm without its batch dependence; dexrep_warp/policy.py).
+"""
 
 from __future__ import annotations
 
-PRESETS = ("paper", "isaaclab")
+import dataclasses
+
+from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
+
+PRESETS = ("isaaclab", "paper")
+ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
 
 
-def reorient_ppo(preset: str = "paper", obs: str = "dexrep") -> dict:
-    """PPO with the DexRep actor-critic, per preset.
+def _encoders(groups) -> dict:
+    """The encoder settings of each DexRep group (a hand's groups may carry its name: dexrep_throw)."""
+    return {g: dict(ENCODERS[kind]) for g in groups for kind in ENCODERS if g == kind or g.startswith(kind + "_")}
 
-    ``paper``: the authors' PPO (REFERENCE.md section 1). 8 steps per env per iteration, 5 epochs x 4
-    mini-batches, lr 3e-4 adaptive on KL 0.016, clip 0.2, no entropy bonus, gamma 0.96, lambda 0.95,
-    value-loss coefficient 2, no value clipping, grad norm 1; per-group Linear -> 128 encoders (LayerNorm on
-    the DexRep groups, Local-Geo standardised first: the authors' BatchNorm1d as running statistics, see
-    dexrep_warp/policy.py), ELU MLP [512, 512, 128], state-independent std starting at 0.8.
 
-    ``isaaclab``: the same encoders with Isaac Lab's rsl-rl settings for its Shadow-hand reorientation
-    (``ShadowHandPPORunnerCfg``): 16 steps per env, running observation normalisation, MLP [512, 512, 256,
-    128], std 1.0, lr 5e-4, gamma 0.99, entropy 0.005, value-loss coefficient 1 with value clipping. A
-    candidate for a tuned preset, until a run on the same budget shows whether it learns faster.
-    """
+def ppo(preset: str, groups, hidden_dims: tuple[int, ...] | None = None) -> RunnerCfg:
+    """A preset for an actor and critic that both see ``groups``; ``hidden_dims`` replaces the preset's MLP."""
     if preset not in PRESETS:
         raise ValueError(f"unknown PPO preset {preset!r}; known: {PRESETS}")
-    from dexrep_warp.tasks.reorient import OBS_PRESETS
-
-    if obs not in OBS_PRESETS:
-        raise ValueError(f"unknown obs preset {obs!r}; known: {sorted(OBS_PRESETS)}")
-    groups = list(OBS_PRESETS[obs])
-    all_encoders = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
-    encoders = {g: e for g, e in all_encoders.items() if g in groups}
-    model = {
-        "class_name": "dexrep_warp.policy:DexRepModel",
-        "encoders": encoders,
-        "encoder_dim": 128,
-        "hidden_dims": [512, 512, 128],
-        "activation": "elu",
-        "obs_normalization": False,
-    }
-    cfg = {
-        "num_steps_per_env": 8,
-        "save_interval": 50,
-        "obs_groups": {"actor": groups, "critic": groups},
-        "actor": {
-            **model,
-            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 0.8, "std_type": "scalar"},
-        },  # fmt: skip
-        "critic": dict(model),
-        "algorithm": {
-            "class_name": "PPO",
-            "num_learning_epochs": 5,
-            "num_mini_batches": 4,
-            "clip_param": 0.2,
-            "gamma": 0.96,
-            "lam": 0.95,
-            "value_loss_coef": 2.0,
-            "entropy_coef": 0.0,
-            "learning_rate": 3e-4,
-            "max_grad_norm": 1.0,
-            "use_clipped_value_loss": False,
-            "schedule": "adaptive",
-            "desired_kl": 0.016,
-        },
-        "logger": "tensorboard",
-        "check_for_nan": True,
-    }
-    if preset == "isaaclab":
+    groups = list(groups)
+    model = ModelCfg(encoders=_encoders(groups))
+    cfg = RunnerCfg(
+        num_steps_per_env=16,
+        obs_groups={"actor": groups, "critic": groups},
+        actor=dataclasses.replace(model, distribution=DistributionCfg(init_std=1.0)),
+        critic=model,
+        algorithm=AlgorithmCfg(),
+    )
+    if preset == "paper":
         for net in ("actor", "critic"):
-            cfg[net] |= {"hidden_dims": [512, 512, 256, 128], "obs_normalization": True}
-        cfg["actor"]["distribution_cfg"]["init_std"] = 1.0
-        cfg["num_steps_per_env"] = 16
-        cfg["algorithm"] |= {"learning_rate": 5e-4, "gamma": 0.99, "entropy_coef": 0.005, "value_loss_coef": 1.0,
-                             "use_clipped_value_loss": True}  # fmt: skip
+            setattr(cfg, net, dataclasses.replace(getattr(cfg, net), hidden_dims=(512, 512, 128),
+                                                  obs_normalization=False))  # fmt: skip
+        cfg.actor.distribution.init_std = 0.8
+        cfg.num_steps_per_env = 8
+        cfg.algorithm = AlgorithmCfg(learning_rate=3e-4, gamma=0.96, entropy_coef=0.0, value_loss_coef=2.0,
+                                     use_clipped_value_loss=False)  # fmt: skip
+    if hidden_dims is not None:
+        for net in ("actor", "critic"):
+            setattr(cfg, net, dataclasses.replace(getattr(cfg, net), hidden_dims=tuple(hidden_dims)))
     return cfg

@@ -152,7 +152,8 @@ class WorldCamera:
 
 class RolloutRecorder:
     """The first ``worlds`` worlds of a task env, tiled, one frame every k control steps (``fps`` frames per
-    simulated second), as a GIF. The env provides ``scene`` and ``video_overlay(n) -> (goals (n, 4), captions)``."""
+    simulated second), as an MP4 (H.264 by imageio-ffmpeg) and a GIF. The env provides ``scene`` and
+    ``video_overlay(n) -> (goals (n, 4) or None, captions)``."""
 
     def __init__(self, env, worlds: int = 1, fps: float = 30.0):
         n = min(worlds, env.num_envs)
@@ -169,13 +170,17 @@ class RolloutRecorder:
         """Call after each env step."""
         if self._steps % self.every == 0:
             goals, captions = self.env.video_overlay(len(self.cameras))
-            self.frames.append(tile([c.render(goals[w], captions[w]) for w, c in enumerate(self.cameras)]))
+            goal = (lambda w: None) if goals is None else (lambda w: goals[w])  # noqa: E731
+            self.frames.append(tile([c.render(goal(w), captions[w]) for w, c in enumerate(self.cameras)]))
         self._steps += 1
 
-    def save(self, path: str | Path) -> int:
-        """Write the frames so far; returns how many."""
-        write_gif(self.frames, path, self.fps)
-        return len(self.frames)
+    def save(self, stem: str | Path) -> list[Path]:
+        """Write the frames so far as ``stem``.mp4 and ``stem``.gif; returns the two paths."""
+        stem = Path(stem)
+        paths = [stem.with_name(stem.name + ".mp4"), stem.with_name(stem.name + ".gif")]
+        write_mp4(self.frames, paths[0], self.fps)
+        write_gif(self.frames, paths[1], self.fps)
+        return paths
 
     def close(self) -> None:
         for c in self.cameras:
@@ -202,3 +207,14 @@ def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = 30.0) -> 
         raise ValueError(f"write_gif: no frames for {path}")
     images = [Image.fromarray(f) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000.0 / fps), loop=0)
+
+
+def write_mp4(frames: list[np.ndarray], path: str | Path, fps: float = 30.0) -> None:
+    """Frames (H, W, 3) uint8 as an H.264 MP4 (imageio with its bundled ffmpeg; the tiles are multiples of 8 px)."""
+    import imageio.v2 as imageio
+
+    if not frames:
+        raise ValueError(f"write_mp4: no frames for {path}")
+    with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8) as writer:
+        for f in frames:
+            writer.append_data(f)

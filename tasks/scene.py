@@ -1,14 +1,15 @@
-"""A hand and one rigid object per world on Newton's SolverMuJoCo, batched over thousands of worlds.
+"""Hands and one rigid object per world on Newton's SolverMuJoCo, batched over thousands of worlds.
 
-Worlds differ only in their object. Newton 1.8's SolverMuJoCo pads mesh-geom slots per body across worlds
-(each world gets its own ``geom_dataid``, sizes, bounds, mass and inertia; missing parts have dataid -1 and
-drop out of mujoco_warp's broad phase), so each world is built with its own object's convex parts and
-native MuJoCo contacts are kept. Worlds are built with the objects round-robin, so every object's rows exist
+A world holds the scene's hands (each mounted with a pose and a label prefix), an optional table and one object as
+a free body, always the world's last body. Worlds differ only in their object. Newton 1.8's SolverMuJoCo pads mesh-geom
+slots per body across worlds (each world gets its own ``geom_dataid``, sizes, bounds, mass and inertia; missing parts
+have dataid -1 and drop out of mujoco_warp's broad phase), so each world is built with its own object's convex parts
+and native MuJoCo contacts are kept. Worlds are built with the objects round-robin, so every object's rows exist
 somewhere; with ``redraw_objects`` (default) each env then draws a new object at every reset.
 
 The scene owns the Newton model, solver, state and control, exposes zero-copy torch views per world
-(``joint_q`` (E, C), ``body_q`` (E, B, 7), ...), and steps the physics through a CUDA graph on the GPU.
-Task logic (rewards, resets, observations) lives in the tasks built on it.
+(``joint_q`` (E, C), ``body_q`` (E, B, 7), ...) and per-hand index slices (``hands``), and steps the physics
+through a CUDA graph on the GPU. Task logic (rewards, resets, observations) lives in the tasks built on it.
 """
 
 from __future__ import annotations
@@ -23,11 +24,13 @@ import torch
 import warp as wp
 
 from dexrep_warp.assets import manifest as mf
+from dexrep_warp.features import resolve_links
+from dexrep_warp.hands import DriveCfg, HandCfg, get_hand
 
 
 @dataclasses.dataclass
 class SolverCfg:
-    """SolverMuJoCo settings; defaults are Isaac Lab's Newton Shadow-hand preset (REFERENCE.md section 4)."""
+    """SolverMuJoCo settings; defaults are Isaac Lab's Newton Shadow-hand preset (docs/paper_fidelity.md)."""
 
     solver: str = "newton"
     integrator: str = "implicitfast"
@@ -44,19 +47,33 @@ class SolverCfg:
 
 
 @dataclasses.dataclass
-class HandDriveCfg:
-    """PD gains of the hand's position actuators (stiffness N m/rad, damping N m s/rad) and joint friction.
+class HandMountCfg:
+    """One hand of the scene: which one (``dexrep_warp.hands``), where, under which name, driven how.
 
-    Isaac Lab's Newton Shadow settings: wrist 5 / 0.5, fingers 1 / 0.1 (damping as the actuator's kd),
-    armature 2e-3, friction 1e-2.
+    pos, rot: a transform applied to the hand asset's own frame (rot a quaternion (x, y, z, w) about z only, so that
+        the floor stays level); identity keeps the asset's placement.
+    prefix: label prefix of this copy's bodies and joints ("" for a one-hand scene); also the hand's name in the
+        task's observation groups.
+    drive: PD gains; None takes the hand record's.
+    gravity_compensation: None takes the hand record's.
     """
 
-    wrist_stiffness: float = 5.0
-    wrist_damping: float = 0.5
-    finger_stiffness: float = 1.0
-    finger_damping: float = 0.1
-    armature: float = 2e-3
-    friction: float = 1e-2
+    hand: str = "shadow"
+    prefix: str = ""
+    pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rot: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    drive: DriveCfg | None = None
+    gravity_compensation: bool | None = None
+
+
+@dataclasses.dataclass
+class TableCfg:
+    """A static box whose top face is at ``top`` (world z), centred at ``center`` (x, y)."""
+
+    top: float = 0.1
+    center: tuple[float, float] = (0.0, 0.0)
+    half_extents: tuple[float, float, float] = (0.5, 0.5, 0.05)
+    friction: float = 1.0
 
 
 OBJECT_SCALES = ("real", "authors")
@@ -64,34 +81,52 @@ OBJECT_SCALES = ("real", "authors")
 
 @dataclasses.dataclass
 class SceneCfg:
-    hand: str = "shadow_hand"
+    hands: tuple[HandMountCfg, ...] = (HandMountCfg(),)
+    table: TableCfg | None = None
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
-    # object spawn from the palm origin, world axes. The authors' (hand root + (0, -0.39, 0.10) with the OpenAI hand
-    # mounted at its MJCF rotation) is (0, -0.10, 0.11) from the palm origin; (0, -0.09, 0.06) spawns 5 cm lower.
+    # object spawn from the first hand's palm origin, world axes. The authors' (hand root + (0, -0.39, 0.10) with the
+    # OpenAI hand mounted at its MJCF rotation) is (0, -0.10, 0.11) from the palm origin.
     spawn_offset: tuple[float, float, float] = (0.0, -0.09, 0.06)
+    # The hand model's floor plane lies 0.14 m below the palm: it caught a dropped object within the task's fall
+    # distance (0.24 m from the goal), so the episode ran on with the object on the floor. The authors' palm is
+    # ~0.5 m above their ground (hand at z = 0.5), where a drop passes the fall distance first: do the same.
+    floor_below_palm: float = 0.5  # m under the first hand's palm; every hand asset's static planes move there
+    # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); a few
+    # row copies per step (bench_env measures both)
+    redraw_objects: bool = True
     # object sizes: "real" (the assets' metres) or "authors": every object scaled about its frame origin to a bounding
     # radius (largest vertex distance) of object_radius, as the authors' code loads its normalised meshes; collision
     # parts, cloud, centre of mass, mass (x s^3) and inertia (x s^5) scale together, at the asset's density
     object_scale: str = "real"
     object_radius: float = 0.0486  # m, under object_scale="authors"
     object_friction: float | None = None  # sliding friction of the object; None keeps the asset's (1.0)
-    # MuJoCo gravity compensation of every hand body (body_gravcomp = 1): the authors' hand, as Isaac Gym's and Isaac
-    # Lab's, does not feel gravity; without it the wrist sags below its PD target
-    hand_gravity_compensation: bool = False
-    # The hand model's floor plane lies 0.14 m below the palm: it caught a dropped object within the task's fall
-    # distance (0.24 m from the goal), so the episode ran on with the object on the floor. The authors' palm is
-    # ~0.5 m above their ground (hand at z = 0.5), where a drop passes the fall distance first: do the same.
-    floor_below_palm: float = 0.5  # m; the static ground planes are moved to this depth under the palm
-    # draw each env's object anew at every reset (False: the round-robin assignment stays for the run); a few
-    # row copies per step (bench_env measures both)
-    redraw_objects: bool = True
     solver: SolverCfg = dataclasses.field(default_factory=SolverCfg)
-    drive: HandDriveCfg = dataclasses.field(default_factory=HandDriveCfg)
 
 
-HAND_PALM = {"shadow_hand": "robot0_palm"}
-WRIST_JOINTS = ("WRJ",)
+@dataclasses.dataclass
+class SceneHand:
+    """One mounted hand's place in every world: what the tasks index with."""
+
+    name: str  # the mount's prefix, or the hand's registry name in a one-hand scene
+    cfg: HandCfg
+    bodies: slice  # into a world's bodies (body_q's second axis)
+    coords: slice  # into a world's joint coordinates (joint_q's second axis)
+    dofs: slice  # into a world's DOFs (joint_qd's second axis)
+    actuators: slice  # into the scene's actuators (set_targets' columns)
+    palm: int  # world body index
+    body_names: list[str]  # leaf names of this hand's bodies
+
+    def world_body_names(self, bodies_per_world: int) -> list[str]:
+        """A world's body names with every body outside this hand blanked: what this hand's DexRep extractor resolves
+        its keypoints against (another copy of the same hand must not match)."""
+        names = [""] * bodies_per_world
+        names[self.bodies] = self.body_names
+        return names
+
+    def body_indices(self, links, what: str) -> list[int]:
+        """World body indices of ``links`` of this hand (names as in the hand record)."""
+        return [self.bodies.start + i for i in resolve_links(list(links), self.body_names, what)]
 
 
 @wp.kernel
@@ -138,16 +173,72 @@ def _load_usd(builder, path: Path, **kwargs):
         builder.add_usd(str(path), schema_resolvers=[SchemaResolverMjc(), SchemaResolverNewton()], **kwargs)
 
 
+def _dof_joint_label(builder, dof: int) -> str:
+    starts = builder.joint_qd_start
+    j = int(np.searchsorted(np.asarray(starts), dof, side="right") - 1)
+    return _leaf(builder.joint_label[j])
+
+
+def _configure_drives(builder, hand: HandCfg, drive: DriveCfg) -> None:
+    """Actuator gains (kd as the actuator's damping, as Isaac Lab does), armature and friction.
+
+    An actuated DOF's passive damping moves into its actuator's kd; the unactuated coupled distal joints
+    keep the model's passive damping."""
+    ke = np.asarray(builder.joint_target_ke, dtype=np.float64)
+    for k in range(builder.joint_dof_count):
+        builder.joint_armature[k] = drive.armature
+        builder.joint_friction[k] = drive.friction
+        if ke[k] == 0.0:  # unactuated
+            continue
+        wrist = any(w in _dof_joint_label(builder, k) for w in hand.wrist_joints)
+        builder.joint_target_ke[k] = drive.wrist_stiffness if wrist else drive.finger_stiffness
+        builder.joint_target_kd[k] = drive.wrist_damping if wrist else drive.finger_damping
+        builder.joint_damping[k] = 0.0
+
+
+def _move_floor(builder, z: float) -> None:
+    """Put the builder's static ground planes at height ``z`` (SceneCfg.floor_below_palm says why)."""
+    import newton
+
+    for i in range(builder.shape_count):
+        if builder.shape_body[i] == -1 and builder.shape_type[i] == newton.GeoType.PLANE:
+            p, q = builder.shape_transform[i][:3], builder.shape_transform[i][3:]
+            builder.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
+
+
+def _mounted(mount: HandMountCfg, p: np.ndarray) -> np.ndarray:
+    """A point of the hand asset's frame in the world, for a mount that turns about z."""
+    x, y, z, w = mount.rot
+    angle = 2.0 * math.atan2(z, w)
+    c, s = math.cos(angle), math.sin(angle)
+    if angle == 0.0:
+        return np.asarray(p, dtype=np.float64) + np.asarray(mount.pos)
+    return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]) + np.asarray(mount.pos)
+
+
+def _is_yaw(q) -> bool:
+    x, y, z, w = q
+    return abs(x) < 1e-9 and abs(y) < 1e-9 and abs(math.hypot(z, w) - 1.0) < 1e-6
+
+
 class HandObjectScene:
-    """``num_envs`` worlds, each with the hand and one object of ``object_names`` (round-robin at build)."""
+    """``num_envs`` worlds, each with the scene's hands and one object of ``object_names`` (round-robin at build)."""
 
     def __init__(self, cfg: SceneCfg, num_envs: int, object_names: list[str], device: str = "cuda:0",
                  assets_dir: Path | None = None, verbose: bool = True):  # fmt: skip
         import newton
         from newton.solvers import SolverMuJoCo
 
-        if cfg.hand not in HAND_PALM:
-            raise ValueError(f"HandObjectScene: unknown hand {cfg.hand!r}; known: {sorted(HAND_PALM)}")
+        if not cfg.hands:
+            raise ValueError("HandObjectScene: scene.hands is empty; mount at least one hand")
+        prefixes = [m.prefix for m in cfg.hands]
+        if len(cfg.hands) > 1 and (len(set(prefixes)) != len(prefixes) or "" in prefixes):
+            raise ValueError(f"HandObjectScene: hands need distinct, non-empty prefixes, got {prefixes}")
+        for m in cfg.hands:
+            get_hand(m.hand)  # a one-line error for an unknown hand
+            if not _is_yaw(m.rot):
+                raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} rot={m.rot}; mounts turn about z only "
+                                 "(a unit quaternion (0, 0, z, w))")  # fmt: skip
         if not object_names:
             raise ValueError("HandObjectScene: object_names is empty; pass the split's objects")
         if not cfg.floor_below_palm > 0:
@@ -176,29 +267,42 @@ class HandObjectScene:
             if verbose:
                 print(f"[scene] {msg}", flush=True)
 
-        # ---- one world template per object: the hand, then the object as a free body above the palm
-        hand = newton.ModelBuilder()
-        SolverMuJoCo.register_custom_attributes(hand)
-        _load_usd(hand, root / manifest["robots"][cfg.hand]["usd"])
-        self._configure_drives(hand)
-        palm = [i for i, label in enumerate(hand.body_label) if _leaf(label) == HAND_PALM[cfg.hand]]
-        hand_model = hand.finalize(device="cpu")
-        state = hand_model.state()
-        newton.eval_fk(hand_model, hand_model.joint_q, hand_model.joint_qd, state)
-        palm_pose = state.body_q.numpy()[palm[0]]
-        self.spawn_pos = palm_pose[:3] + np.asarray(cfg.spawn_offset)
-        self.floor_z = float(palm_pose[2]) - cfg.floor_below_palm
-        self._move_floor(hand, self.floor_z)
-        self.hand_body_names = [_leaf(label) for label in hand.body_label]
-        self.hand_dofs = hand.joint_dof_count
-        self.hand_coords = hand.joint_coord_count
+        # ---- the hands, each in its own builder: drives, and the palm pose in the world (forward kinematics)
+        hand_builders, palms = [], []
+        for m in cfg.hands:
+            rec = get_hand(m.hand)
+            b = newton.ModelBuilder()
+            SolverMuJoCo.register_custom_attributes(b)
+            _load_usd(b, root / manifest["robots"][rec.asset]["usd"])
+            drive = m.drive or rec.drive
+            if drive is not None:
+                _configure_drives(b, rec, drive)
+            names = [_leaf(label) for label in b.body_label]
+            (palm,) = resolve_links([rec.palm], names, f"hand {rec.name!r} palm")
+            model = b.finalize(device="cpu")
+            state = model.state()
+            newton.eval_fk(model, model.joint_q, model.joint_qd, state)
+            hand_builders.append((rec, b, names, palm))
+            palms.append(_mounted(m, state.body_q.numpy()[palm][:3]))
+        self.spawn_pos = palms[0] + np.asarray(cfg.spawn_offset)
+        self.floor_z = float(palms[0][2]) - cfg.floor_below_palm
 
+        # ---- one world template per object: the hands, the table, then the object as a free body
         templates = []
         self.object_scales = []  # per object: the factor applied to its asset (1 under object_scale="real")
         for name in self.object_names:
             world = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(world)
-            world.add_builder(hand)
+            for m, (_, b, _, _) in zip(cfg.hands, hand_builders):
+                _move_floor(b, self.floor_z - m.pos[2])
+                identity = m.pos == (0.0, 0.0, 0.0) and tuple(m.rot) == (0.0, 0.0, 0.0, 1.0)
+                xform = None if identity else wp.transform(wp.vec3(*m.pos), wp.quat(*m.rot))
+                world.add_builder(b, xform=xform, label_prefix=m.prefix or None)
+            if cfg.table is not None:
+                t = cfg.table
+                hx, hy, hz = t.half_extents
+                world.add_shape_box(-1, xform=wp.transform(wp.vec3(*t.center, t.top - hz), wp.quat_identity()), hx=hx,
+                                    hy=hy, hz=hz, cfg=newton.ModelBuilder.ShapeConfig(mu=t.friction))  # fmt: skip
             usd = root / manifest["objects"][name]["usd"]
             _load_usd(world, usd, xform=wp.transform(wp.vec3(*self.spawn_pos), wp.quat_identity()))
             scale = 1.0
@@ -213,7 +317,6 @@ class HandObjectScene:
         self.coords_per_world = templates[0].joint_coord_count
         self.dofs_per_world = templates[0].joint_dof_count
         self.object_body = self.bodies_per_world - 1  # the object is the last body of each world
-        self.object_q_start = self.hand_coords
         for t, name in zip(templates, self.object_names):
             if (t.body_count, t.joint_coord_count, t.joint_dof_count) != (
                 self.bodies_per_world,
@@ -231,10 +334,25 @@ class HandObjectScene:
             if (e + 1) % 2048 == 0 and e + 1 < num_envs:
                 progress(f"  {e + 1} / {num_envs} worlds")
         self.model = scene.finalize(device=device)
-        if cfg.hand_gravity_compensation:  # before the solver is built: SolverMuJoCo reads it into body_gravcomp
-            gravcomp = self.model.mujoco.gravcomp.numpy().reshape(num_envs, self.bodies_per_world)
-            gravcomp[:, : self.bodies_per_world - 1] = 1.0
+
+        # ---- each hand's slices of a world (hands come first, in mount order, the object last)
+        self.hands: list[SceneHand] = []
+        body = coord = dof = 0
+        for m, (rec, b, names, palm) in zip(cfg.hands, hand_builders):
+            nb, nc, nd = b.body_count, b.joint_coord_count, b.joint_dof_count
+            self.hands.append(SceneHand(name=m.prefix or rec.name, cfg=rec, bodies=slice(body, body + nb),
+                                        coords=slice(coord, coord + nc), dofs=slice(dof, dof + nd),
+                                        actuators=slice(0, 0), palm=body + palm, body_names=names))  # fmt: skip
+            body, coord, dof = body + nb, coord + nc, dof + nd
+        self.hand_dofs, self.hand_coords = dof, coord  # every hand's, before the object's
+        self.object_q_start = coord
+        gravcomp = self.model.mujoco.gravcomp.numpy().reshape(num_envs, self.bodies_per_world)
+        for m, h in zip(cfg.hands, self.hands):
+            on = h.cfg.gravity_compensation if m.gravity_compensation is None else m.gravity_compensation
+            gravcomp[:, h.bodies] = 1.0 if on else 0.0
+        if gravcomp.any():  # before the solver is built: SolverMuJoCo reads it into body_gravcomp
             self.model.mujoco.gravcomp.assign(gravcomp.reshape(-1))
+
         progress("creating SolverMuJoCo (compiles mujoco_warp kernels on first use)")
         s = cfg.solver
         self.solver = SolverMuJoCo(
@@ -256,7 +374,13 @@ class HandObjectScene:
         self.actuated_coords = self.solver.mjc_actuator_to_newton_target_q_idx.numpy().astype(np.int64)
         ctrlrange = self.solver.mjw_model.actuator_ctrlrange.numpy().reshape(-1, len(self.actuated_coords), 2)[0]
         self.num_actuators = len(self.actuated_coords)
-        self.actuator_joints = [self._dof_joint_label(hand, int(c)) for c in self.actuated_coords]  # e.g. robot0_FFJ2
+        self.actuator_joints = [_dof_joint_label(templates[0], int(c)) for c in self.actuated_coords]  # robot0_FFJ2
+        for h in self.hands:  # a hand's actuators are those that drive its coordinates (contiguous: MuJoCo's order)
+            mine = np.flatnonzero((self.actuated_coords >= h.coords.start) & (self.actuated_coords < h.coords.stop))
+            h.actuators = slice(int(mine[0]), int(mine[-1]) + 1) if len(mine) else slice(0, 0)
+            if len(mine) != h.cfg.num_actions or (len(mine) and mine[-1] - mine[0] + 1 != len(mine)):
+                raise ValueError(f"HandObjectScene: hand {h.name!r} has {len(mine)} actuators in the model, its record "
+                                 f"says {h.cfg.num_actions}; fix dexrep_warp/hands/{h.cfg.name}.py")  # fmt: skip
         lower = self.model.joint_limit_lower.numpy()[: self.hand_dofs]
         upper = self.model.joint_limit_upper.numpy()[: self.hand_dofs]
 
@@ -294,46 +418,13 @@ class HandObjectScene:
             self._init_redraw()  # before the physics graph is captured: it may replace geom_dataid
         self.sim_dt = cfg.control_dt / cfg.substeps
         progress(
-            f"{E} worlds: {self.bodies_per_world} bodies, {self.dofs_per_world} DOFs, "
+            f"{E} worlds: {len(self.hands)} hand(s), {self.bodies_per_world} bodies, {self.dofs_per_world} DOFs, "
             f"{self.num_actuators} actuators, {self.solver.mj_model.ngeom} geoms per world"
         )
 
     @property
     def torch_device(self) -> torch.device:
         return torch.device(wp.device_to_torch(self.model.device))
-
-    def _configure_drives(self, hand) -> None:
-        """Actuator gains (kd as the actuator's damping, as Isaac Lab does), armature and friction.
-
-        An actuated DOF's passive damping moves into its actuator's kd; the unactuated coupled distal joints
-        keep the model's passive damping."""
-        d = self.cfg.drive
-        ke = np.asarray(hand.joint_target_ke, dtype=np.float64)
-        for k in range(hand.joint_dof_count):
-            hand.joint_armature[k] = d.armature
-            hand.joint_friction[k] = d.friction
-            if ke[k] == 0.0:  # unactuated
-                continue
-            wrist = any(w in self._dof_joint_label(hand, k) for w in WRIST_JOINTS)
-            hand.joint_target_ke[k] = d.wrist_stiffness if wrist else d.finger_stiffness
-            hand.joint_target_kd[k] = d.wrist_damping if wrist else d.finger_damping
-            hand.joint_damping[k] = 0.0
-
-    @staticmethod
-    def _move_floor(hand, z: float) -> None:
-        """Put the model's static ground planes at height ``z`` (SceneCfg.floor_below_palm says why)."""
-        import newton
-
-        for i in range(hand.shape_count):
-            if hand.shape_body[i] == -1 and hand.shape_type[i] == newton.GeoType.PLANE:
-                p, q = hand.shape_transform[i][:3], hand.shape_transform[i][3:]
-                hand.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
-
-    @staticmethod
-    def _dof_joint_label(hand, dof: int) -> str:
-        starts = hand.joint_qd_start
-        j = int(np.searchsorted(np.asarray(starts), dof, side="right") - 1)
-        return _leaf(hand.joint_label[j])
 
     # ------------------------------------------------------------------------------------ stepping
     def set_targets(self, targets: torch.Tensor) -> None:

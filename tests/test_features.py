@@ -196,9 +196,10 @@ def test_unnormalised_quaternions_give_the_features_of_normalised_ones(rng, sear
             outputs.append([a.numpy().copy() for a in (ex.surface, ex.nearest_index, ex.keypoints)])
         where = f"scale {scale}, {search}, {occupancy}, seed {SEED}"
         (surface, near, kps), (surface_s, near_s, kps_s) = outputs
-        np.testing.assert_allclose(surface_s, surface, atol=1e-6, err_msg=where)
+        # q / |q| lands an ulp or two from the unit quaternion: keypoints (up to ~1 m out) move by ~1e-7 m
+        np.testing.assert_allclose(surface_s, surface, atol=4e-6, err_msg=where)
         np.testing.assert_array_equal(near_s, near, err_msg=where)
-        np.testing.assert_allclose(kps_s, kps, atol=1e-7, err_msg=where)
+        np.testing.assert_allclose(kps_s, kps, atol=4e-7, err_msg=where)
         # the occupancy (of the scaled poses, still in ex) against the reference of the unit ones: a point within
         # float32 rounding of a voxel face may fall either way
         check_against_reference(ex, clouds, obj, ids, bodies, context=where)

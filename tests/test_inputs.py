@@ -40,7 +40,7 @@ def test_unknown_link():
 
 def test_unknown_hand_and_bad_config():
     with pytest.raises(ValueError, match="unknown hand 'allegro_v9'"):
-        dw.get_hand_spec("allegro_v9")
+        dw.get_hand("allegro_v9")
     with pytest.raises(ValueError, match="sigma_max"):
         dw.DexRepConfig(sigma_max=-0.1)
     with pytest.raises(ValueError, match="occupancy_mode"):

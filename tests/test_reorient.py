@@ -14,8 +14,8 @@ from scipy.spatial.transform import Rotation
 from dexrep_warp import localgeo as lg
 from dexrep_warp import quat
 from dexrep_warp.assets import manifest as mf
-from dexrep_warp.tasks.reorient import FEATURE_SETS, ReorientEnv, ReorientEnvCfg
-from dexrep_warp.tasks.scene import SceneCfg
+from dexrep_warp.tasks.reorient import FEATURE_SETS, ReorientEnv, ReorientEnvCfg, authors_scene
+from dexrep_warp.tasks.scene import HandMountCfg, SceneCfg
 
 OBJECTS = ("009_gelatin_box", "013_apple")  # 1 and 9 convex parts: the worlds differ in mesh-geom count
 E = 4
@@ -66,7 +66,7 @@ def test_observation_groups_shapes_and_layout(env, rng):
     assert widths == {"prop": 211, "surface": 80, "occupancy": 1000, "localgeo": 1280}
     assert tuple(reward.shape) == (E,) and done.dtype == torch.bool
     assert set(extras) >= {"time_outs", "log"}
-    logged = ("success_rate", "goal_reached_rate", "successes_per_episode", "consecutive_successes", "mean_theta")
+    logged = ("final_pose_rate", "goal_reached_rate", "goals_per_episode", "consecutive_successes", "mean_theta")
     for key in (*logged, "unstable_resets"):
         assert key in extras["log"]
 
@@ -121,10 +121,13 @@ def test_fall_and_timeout_resets(env, rng):
     _, _, done, extras = env.step(torch.zeros(E, 20))
     assert done[0] and not extras["time_outs"][0]
     assert done[1] and extras["time_outs"][1]
-    assert env.last_episode_fell[0] and not env.last_episode_fell[1]  # what eval.py counts as a fall
+    fell = env.last_episode["fall_rate"]
+    assert fell[0] == 1 and fell[1] == 0  # what eval.py counts as a fall
     # the authors' success rate: a running mean over finished episodes of "reached at least one goal"
-    reached = (env.last_episode_goals[done] > 0).float()
-    assert env.last_episode_goals[0] == 0 and env.last_episode_goals[1] >= 2
+    goals = env.last_episode["goals_per_episode"]
+    reached = env.last_episode["goal_reached_rate"][done]
+    assert torch.equal(reached, (goals[done] > 0).float())
+    assert goals[0] == 0 and goals[1] >= 2
     n = float(done.sum())
     expected = before + n / (n + min(seen_before, E)) * (reached.mean() - before)
     assert float(extras["log"]["goal_reached_rate"]) == pytest.approx(float(expected))
@@ -143,7 +146,7 @@ def test_first_finished_episodes_are_logged_as_they_are(env):
     env.successes[1] = 2.0
     _, _, done, extras = env.step(torch.zeros(E, 20))
     assert done[1]
-    reached = (env.last_episode_goals[done] > 0).float().mean()
+    reached = env.last_episode["goal_reached_rate"][done].mean()
     assert reached > 0
     # the mean of the episodes that finished, not a running mean pulled towards its zero start
     assert float(extras["log"]["goal_reached_rate"]) == pytest.approx(float(reached))
@@ -185,7 +188,7 @@ def test_unstable_env_is_reset_counted_and_not_passed_on(env, rng):
     # the logged terms leave the unstable world out (it is scored at its goal, which would read as a success)
     expected_bonus = env.cfg.reward.success_bonus * float((reward > 200).sum()) / (E - n_unstable)
     assert float(log["reward/success_bonus"]) == pytest.approx(expected_bonus)
-    assert not env.last_episode_success[2]
+    assert env.last_episode["final_pose_rate"][2] == 0
     for v in obs.values():
         assert torch.isfinite(v).all()
     assert torch.isfinite(sc.joint_qd).all()
@@ -315,12 +318,12 @@ def test_scripted_hand_holds_and_rolls_the_object(env):
         # a repeatable start: the hand in its default pose, the object upright above the palm (a random spawn may
         # slide off the palm before any finger moves, which says nothing about the gains)
         q = sc.joint_q.clone()
-        q[:, : env._hand_dofs] = sc.default_joint_q[: env._hand_dofs]
+        q[:, : env.scene.hand_dofs] = sc.default_joint_q[: env.scene.hand_dofs]
         q[:, sc.object_q_start + 3 : sc.object_q_start + 7] = torch.tensor([0.0, 0.0, 0.0, 1.0])  # (x, y, z, w)
         sc.joint_q.copy_(q)
         sc.joint_target_q.copy_(q)
         sc.reset_worlds(torch.ones(E, dtype=torch.bool))
-        still = env._actions_of(q[:, : env._hand_dofs])  # the targets of that pose: the hand stays still
+        still = env._actions_of(q[:, : env.scene.hand_dofs])  # the targets of that pose: the hand stays still
         fell = torch.zeros(E, dtype=torch.bool)
         for _ in range(60):  # 1 s to settle on the palm
             fell |= env.step(still)[2]
@@ -337,7 +340,7 @@ def test_redrawn_objects_simulate_like_worlds_built_with_them(encoder_path):
     """redraw_objects: envs 0 and 1 exchange objects (gelatin box <-> apple). Every per-world MuJoCo model row
     (geoms, masses, derived constants), Newton's masses and the DexRep object ids follow, and from the same state
     they move exactly like the worlds built with that object."""
-    env = make_env(encoder_path, seed=3, scene=SceneCfg(redraw_objects=True))
+    env = make_env(encoder_path, seed=3, scene=authors_scene())
     sc = env.scene
     assert sc.object_of_env.tolist() == [0, 1, 0, 1]  # as built (round-robin)
     sc.redraw_objects(torch.tensor([0, 1, 0, 1]))  # the construction's reset drew objects at random: undo that
@@ -403,28 +406,27 @@ def test_per_step_local_geo_mode_feeds_the_observation(env, rng):
         env.localgeo = cached
         env._compute_features()  # the same state, cached rows
         assert torch.isfinite(per_step).all() and per_step.abs().sum() > 0
-        assert (per_step - torch.clamp(wp.to_torch(env.dexrep.local_geo), -5, 5)).abs().max() > 1e-3
+        assert (per_step - torch.clamp(wp.to_torch(env.dexrep["shadow"].local_geo), -5, 5)).abs().max() > 1e-3
     finally:
         env.localgeo = cached
 
 
 def test_authors_object_scale_and_hand_gravity_compensation(env, encoder_path):
-    """object_scale="authors": each object scaled about its frame to a 0.0486 m bounding radius, and mass, inertia,
-    collision geometry and cloud scale with it (the ratios to the real-size env); the object's friction is set; the
-    hand bodies (not the object) feel no gravity, so a hand holding its default targets keeps its wrist nearer its
+    """The default scene (the authors'): each object scaled about its frame to a 0.0486 m bounding radius, and mass,
+    inertia, collision geometry and cloud scale with it (the ratios to a real-size env); the object's friction is 0.8;
+    the hand bodies (not the object) feel no gravity, so a hand holding its default targets keeps its wrist nearer its
     target."""
     from dexrep_warp.assets.objects import read_bounding_radius, read_surface_points
 
-    scene = SceneCfg(object_scale="authors", object_friction=0.8, hand_gravity_compensation=True)
-    scaled = make_env(encoder_path, scene=scene)
-    real, sc = env.scene, scaled.scene
+    real_env = make_env(encoder_path, scene=SceneCfg(hands=(HandMountCfg(gravity_compensation=False),)))
+    real, sc = real_env.scene, env.scene
     assert real.object_scales == [1.0, 1.0]
     manifest = mf.load_manifest()
     for k, name in enumerate(OBJECTS):
         s = sc.object_scales[k]
         usd = mf.ASSETS_DIR / manifest["objects"][name]["usd"]
         assert s == pytest.approx(0.0486 / read_bounding_radius(usd))
-        c = scaled.clouds
+        c = env.clouds
         points = c.points.numpy()[c.starts_host[k] : c.starts_host[k] + c.counts_host[k]]
         np.testing.assert_allclose(points, s * read_surface_points(usd)[0], rtol=1e-6, atol=1e-7)
         assert 0.9 * 0.0486 < np.linalg.norm(points, axis=1).max() <= 0.0486 * (1 + 1e-6)
@@ -441,17 +443,19 @@ def test_authors_object_scale_and_hand_gravity_compensation(env, encoder_path):
         np.testing.assert_allclose(sc.solver.mjw_model.geom_friction.numpy()[w[0]][geoms[0]][:, 0], 0.8)
     gravcomp = sc.solver.mjw_model.body_gravcomp.numpy()[0]
     assert (gravcomp[1:-1] == 1.0).all() and gravcomp[-1] == 0.0  # world body, hand bodies, object
+    assert (real.solver.mjw_model.body_gravcomp.numpy() == 0).all()
     # hold the default pose for half a second: the wrist stays at its target (without compensation it sags ~0.1 rad)
-    for e in (env, scaled):
+    for e in (env, real_env):
         q = e.scene.joint_q.clone()
-        q[:, : e._hand_dofs] = e.scene.default_joint_q[: e._hand_dofs]
+        q[:, : e.scene.hand_dofs] = e.scene.default_joint_q[: e.scene.hand_dofs]
         e.scene.joint_q.copy_(q)
         e.scene.joint_target_q.copy_(q)
         e.scene.reset_worlds(torch.ones(E, dtype=torch.bool))
-        still = e._actions_of(q[:, : e._hand_dofs])
+        still = e._actions_of(q[:, : e.scene.hand_dofs])
         for _ in range(30):
             e.step(still)
     wrist = [i for i, j in enumerate(sc.actuator_joints) if "WRJ" in j]
     sag = lambda e: (e.scene.joint_q[:, wrist] - e.scene.joint_target_q[:, wrist]).abs().max()  # noqa: E731
     # what sag is left is the object's weight on the palm (~0.035 rad for the 0.17 kg scaled apple at kp 5)
-    assert sag(scaled) < 0.06 < 0.09 < sag(env), (float(sag(scaled)), float(sag(env)))
+    assert sag(env) < 0.06 < 0.09 < sag(real_env), (float(sag(env)), float(sag(real_env)))
+    env.reset()

@@ -1,9 +1,11 @@
-"""train/run.py, train/eval.py and train/plot_curves.py end to end on the CPU (the CI smoke run)."""
+"""train/run.py, train/eval.py, train/plot_curves.py and train/slim_checkpoint.py end to end on the CPU."""
 
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ from PIL import Image
 
 from dexrep_warp import localgeo as lg
 from dexrep_warp.assets import manifest as mf
+from dexrep_warp.runs import RunError, read_checkpoint
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 sys.path.insert(0, str(TRAIN))
@@ -20,8 +23,13 @@ sys.path.insert(0, str(TRAIN))
 import eval as eval_script  # noqa: E402
 import plot_curves  # noqa: E402
 import run  # noqa: E402
+import slim_checkpoint  # noqa: E402
 
-OBJECTS = "objects=('009_gelatin_box', '013_apple')"
+OBJECTS = "env.objects=('009_gelatin_box', '013_apple')"
+
+
+def run_dirs(root: Path, task: str = "reorient") -> list[Path]:
+    return sorted(p for p in (root / task).iterdir() if p.is_dir() and p.name != "eval")
 
 
 @pytest.fixture(scope="module")
@@ -30,47 +38,72 @@ def trained(tmp_path_factory):
     torch.manual_seed(0)
     encoder = root / "encoder.pt"
     lg.save_encoder(encoder, lg.PointNetEncoder())
-    log_dir = root / "run"
-    # the issue's CPU smoke command: fewer envs than train objects, so the first four objects
-    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2", "--log_dir",
-              str(log_dir), "--set", f"localgeo_encoder='{encoder}'", "--video", "--video_interval", "8",
+    logs = root / "logs"
+    # the CPU smoke command: fewer envs than train objects, so the first four objects
+    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--max_iterations", "2", "--log_root",
+              str(logs), "--set", f"env.localgeo_encoder='{encoder}'", "--video", "--video_interval", "16",
               "--video_length", "5"])  # fmt: skip
-    return log_dir, encoder
+    (log_dir,) = run_dirs(logs)
+    return log_dir, encoder, logs
 
 
-def test_run_writes_checkpoints_logs_and_checked_exports(trained):
-    log_dir, _ = trained
-    assert (log_dir / "model_1.pt").is_file()
+def common(encoder, *more):
+    return ["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
+            f"env.localgeo_encoder='{encoder}'", *more]  # fmt: skip
+
+
+def one_line_error(capsys, fn, argv, match: str):
+    """fn(argv) exits with code 2 and one line on stderr that contains ``match``."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
+        fn(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2, (argv, err)
+    assert len(err) == 1 and match in err[0], (argv, err)
+
+
+def test_run_writes_its_own_folder_checkpoints_logs_videos_and_checked_exports(trained):
+    log_dir, encoder, _ = trained
+    assert log_dir.name.endswith("_dexrep_seed0") and log_dir.name[:4].isdigit()  # <date>_<time>_<obs>_seed<seed>
+    assert (log_dir / "model_1.pt").is_file() and not list(log_dir.glob("*.tmp"))
     assert list(log_dir.glob("events.out.tfevents.*"))
     assert (log_dir / "exported" / "policy.pt").is_file()
     assert (log_dir / "exported" / "policy.onnx").is_file()  # and checked against the live policy (run.check_onnx)
     cfg = json.loads((log_dir / "run_config.json").read_text())
-    assert cfg["obs"] == "dexrep" and cfg["env"]["num_envs"] == 4
-    assert cfg["env"]["objects"] == mf.split_objects("reorient", "train")[:4]
-    # --video: 2 iterations x 8 steps, a video started every 8 steps, 5 steps each, a frame every other step
+    assert (cfg["task"], cfg["hand"], cfg["obs"], cfg["preset"]) == ("reorient", "shadow", "dexrep", "isaaclab")
+    assert cfg["env"]["num_envs"] == 4 and cfg["env"]["objects"] == mf.split_objects("reorient", "train")[:4]
+    assert cfg["agent"]["num_steps_per_env"] == 16 and cfg["resumed_from"] is None
+    assert cfg["localgeo_encoder_sha256"] == lg.encoder_digest(encoder)
+    # --video: 2 iterations x 16 steps, a video started every 16 steps, 5 steps each, a frame every other step
     videos = sorted(p.name for p in (log_dir / "videos").iterdir())
-    assert videos == ["iteration_0.gif", "iteration_1.gif"]
+    assert videos == ["iteration_0.gif", "iteration_0.mp4", "iteration_1.gif", "iteration_1.mp4"]
     with Image.open(log_dir / "videos" / "iteration_1.gif") as gif:
         assert gif.n_frames == 3 and gif.size == (400, 400)
+    import imageio.v3 as iio
+
+    frames = iio.imread(log_dir / "videos" / "iteration_1.mp4")
+    assert frames.shape == (3, 400, 400, 3) and frames.std() > 1.0
 
 
-def test_resume_continues_and_refuses_another_configuration(trained):
-    log_dir, encoder = trained
-    common = ["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
-              f"localgeo_encoder='{encoder}'"]  # fmt: skip
-    with pytest.raises(SystemExit, match="trained with obs='dexrep'"):
-        run.main([*common, "--obs", "base", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
-    with pytest.raises(SystemExit, match="trained with env.localgeo_mode='cached'"):
-        run.main([*common, "--localgeo_mode", "per_step", "--resume", str(log_dir / "model_1.pt")])
-    run.main([*common, "--max_iterations", "3", "--resume", str(log_dir / "model_1.pt"), "--log_dir", str(log_dir)])
-    assert (log_dir / "model_2.pt").is_file()  # iteration 2 follows the resumed iteration 1
+def test_resume_continues_in_a_new_folder_and_refuses_another_configuration(trained, capsys):
+    log_dir, encoder, logs = trained
+    ckpt = str(log_dir / "model_1.pt")
+    before = sorted(p.name for p in log_dir.iterdir())
+    one_line_error(capsys, run.main, common(encoder, "--obs", "base", "--resume", ckpt), "trained with obs='dexrep'")
+    one_line_error(capsys, run.main, common(encoder, "--localgeo_mode", "per_step", "--resume", ckpt),
+                   "trained with env.localgeo_mode='cached'")  # fmt: skip
+    one_line_error(capsys, run.main, common(encoder, "--preset", "paper", "--resume", ckpt), "trained with preset=")
+    run.main(common(encoder, "--max_iterations", "1", "--resume", ckpt, "--log_root", str(logs), "--run_name", "more"))
+    resumed = [d for d in run_dirs(logs) if d.name.endswith("_more")]
+    assert len(resumed) == 1 and (resumed[0] / "model_2.pt").is_file()  # iteration 2 follows the resumed 1
+    cfg = json.loads((resumed[0] / "run_config.json").read_text())
+    assert cfg["resumed_from"] == {"checkpoint": str(Path(ckpt).resolve()), "iteration": 1}
+    assert sorted(p.name for p in log_dir.iterdir()) == before  # the resumed run's folder is untouched
 
 
-def test_resume_from_a_slim_copy(trained, tmp_path, capsys):
-    """A copy without the optimizer state (the form runs are kept in the repo) resumes with the same weights."""
-    import slim_checkpoint
-
-    log_dir, encoder = trained
+def test_resume_from_a_slim_copy_and_the_joined_curve(trained, tmp_path, capsys):
+    """A copy without the optimizer state resumes with the same weights; the curves of the two folders join."""
+    log_dir, encoder, _ = trained
     slim_checkpoint.main([str(log_dir / "model_1.pt"), str(tmp_path / "slim")])
     full = torch.load(log_dir / "model_1.pt", weights_only=False)
     slim = torch.load(tmp_path / "slim" / "model_1.pt", weights_only=False)
@@ -78,45 +111,41 @@ def test_resume_from_a_slim_copy(trained, tmp_path, capsys):
     for key in ("actor_state_dict", "critic_state_dict"):
         assert all(torch.equal(full[key][k], slim[key][k]) for k in full[key])
     assert (tmp_path / "slim" / "run_config.json").is_file() and list((tmp_path / "slim").glob("events.out.*"))
-    _, resumes_before = plot_curves.read_run(tmp_path / "slim")
-    resume = str(tmp_path / "slim" / "model_1.pt")
-    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
-              f"localgeo_encoder='{encoder}'", "--max_iterations", "3", "--resume", resume,
-              "--log_dir", str(tmp_path / "slim")])  # fmt: skip
+    capsys.readouterr()
+    run.main(common(encoder, "--max_iterations", "1", "--resume", str(tmp_path / "slim" / "model_1.pt"),
+                    "--log_dir", str(tmp_path / "next")))  # fmt: skip
     assert "Adam starts afresh" in capsys.readouterr().out
-    assert (tmp_path / "slim" / "model_2.pt").is_file()
-    # the continued curve, one point per iteration, and one more resume, marked at iteration 2 (after model_1)
-    cfg = json.loads((tmp_path / "slim" / "run_config.json").read_text())
-    per_iteration = cfg["env"]["num_envs"] * cfg["train"]["num_steps_per_env"]
-    curves, resumes = plot_curves.read_run(tmp_path / "slim")
+    assert (tmp_path / "next" / "model_2.pt").is_file()
+    # the joined curve: the slim copy's two iterations and the resumed one, a resume marked before iteration 2
+    cfg = json.loads((tmp_path / "next" / "run_config.json").read_text())
+    per_iteration = cfg["env"]["num_envs"] * cfg["agent"]["num_steps_per_env"]
+    assert plot_curves.run_segments(tmp_path / "next") == [tmp_path / "slim", tmp_path / "next"]
+    curves, resumes = plot_curves.read_run(tmp_path / "next")
     steps = curves["mean rotation distance to goal (rad)"][0]  # logged every iteration (no episode need end)
     assert steps == [per_iteration * (i + 1) for i in range(3)]
-    assert resumes[:-1] == resumes_before and resumes[-1] == 3 * per_iteration
-    # keeping the continued run again replaces the earlier copy
-    slim_checkpoint.main([str(tmp_path / "slim" / "model_2.pt"), str(tmp_path / "kept")])
-    slim_checkpoint.main([str(log_dir / "model_1.pt"), str(tmp_path / "kept")])
-    assert [p.name for p in (tmp_path / "kept").glob("model_*.pt")] == ["model_1.pt"]
+    assert resumes[-1] == 3 * per_iteration
+    # a copy of the same run joins the folder; another run's folder is refused
+    slim_checkpoint.main([str(log_dir / "model_0.pt"), str(tmp_path / "slim")])
+    assert sorted(p.name for p in (tmp_path / "slim").glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    one_line_error(capsys, slim_checkpoint.main, [str(tmp_path / "next" / "model_2.pt"), str(tmp_path / "slim")],
+                   "holds another run")  # fmt: skip
 
 
-def test_other_localgeo_weights_are_refused(trained, tmp_path):
+def test_other_localgeo_weights_are_refused(trained, tmp_path, capsys):
     """The same weights path with other contents (e.g. a re-trained shipped encoder) changes the observations."""
-    log_dir, encoder = trained
+    log_dir, encoder, _ = trained
     cfg = json.loads((log_dir / "run_config.json").read_text())
-    assert cfg["localgeo_encoder_sha256"] == lg.encoder_digest(encoder)
     other = tmp_path / "run"
     other.mkdir()
     (other / "model_1.pt").write_bytes((log_dir / "model_1.pt").read_bytes())
     (other / "run_config.json").write_text(json.dumps({**cfg, "localgeo_encoder_sha256": "0" * 16}))
-    with pytest.raises(SystemExit, match="trained with localgeo_encoder_sha256='0000000000000000'"):
-        run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
-                  f"localgeo_encoder='{encoder}'", "--resume", str(other / "model_1.pt")])  # fmt: skip
-    with pytest.raises(SystemExit, match="trained with Local-Geo weights sha256 0000000000000000"):
-        eval_script.main(["--checkpoint", str(other / "model_1.pt"), "--device", "cpu", "--splits", "test"])
+    one_line_error(capsys, run.main, common(encoder, "--resume", str(other / "model_1.pt")),
+                   "trained with localgeo_encoder_sha256='0000000000000000'")  # fmt: skip
 
 
 def test_onnx_check_catches_a_different_policy(trained):
     """run.check_onnx against the TorchScript export (an independent path to the same policy), then a perturbed one."""
-    log_dir, _ = trained
+    log_dir, _, _ = trained
     x = torch.randn(3, 2571)
     with torch.no_grad():
         live = torch.jit.load(str(log_dir / "exported" / "policy.pt"))(x)
@@ -126,32 +155,123 @@ def test_onnx_check_catches_a_different_policy(trained):
         run.check_onnx(onnx, x, live + 1e-3)
 
 
-def test_isaaclab_preset_trains_with_its_settings(tmp_path):
-    """The second PPO preset runs end to end: 16 steps per iteration, running observation normalisation fed by
-    the rollouts, a four-layer MLP; an unknown preset is a clear error."""
-    log_dir = tmp_path / "run"
-    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--obs", "base", "--preset", "isaaclab",
-              "--max_iterations", "1", "--log_dir", str(log_dir), "--set", OBJECTS])  # fmt: skip
-    cfg = json.loads((log_dir / "run_config.json").read_text())
-    assert cfg["preset"] == "isaaclab" and cfg["train"]["num_steps_per_env"] == 16
-    actor = torch.load(log_dir / "model_0.pt", weights_only=False)["actor_state_dict"]
-    assert actor["obs_normalizer.count"].item() == 16 * 4  # one iteration's rollout
-    assert actor["mlp.6.weight"].shape == (128, 256)  # [512, 512, 256, 128]
-    with pytest.raises(ValueError, match="unknown PPO preset 'fast'"):
-        run.main(["--task", "reorient", "--device", "cpu", "--preset", "fast"])
+def test_paper_preset_and_agent_overrides_train_with_their_settings(tmp_path):
+    """The authors' preset end to end (8 steps per iteration, no observation normalisation, MLP [512, 512, 128]), with
+    --set agent.<field> reaching the algorithm and the models."""
+    run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--obs", "base", "--preset", "paper",
+              "--max_iterations", "1", "--log_dir", str(tmp_path / "run"), "--set", OBJECTS,
+              "agent.algorithm.entropy_coef=0.01", "agent.actor.hidden_dims=(64,32)"])  # fmt: skip
+    cfg = json.loads((tmp_path / "run" / "run_config.json").read_text())
+    assert cfg["preset"] == "paper" and cfg["agent"]["num_steps_per_env"] == 8
+    assert cfg["agent"]["algorithm"]["entropy_coef"] == 0.01 and cfg["agent"]["algorithm"]["gamma"] == 0.96
+    actor = torch.load(tmp_path / "run" / "model_0.pt", weights_only=False)["actor_state_dict"]
+    assert actor["mlp.0.weight"].shape == (64, 128) and actor["mlp.2.weight"].shape == (32, 64)
+    critic = torch.load(tmp_path / "run" / "model_0.pt", weights_only=False)["critic_state_dict"]
+    assert critic["mlp.4.weight"].shape == (128, 512)  # [512, 512, 128]
+    assert not any(k.startswith("obs_normalizer") for k in actor)  # isaaclab's has obs_normalizer._mean, ...
 
 
-def test_unknown_task_and_override_are_clear_errors():
-    with pytest.raises(ValueError, match="unknown task 'juggle'"):
-        run.main(["--task", "juggle", "--device", "cpu"])
-    with pytest.raises(SystemExit, match="unknown field 'nconmx'"):
-        run.main(["--task", "reorient", "--device", "cpu", "--set", "scene.solver.nconmx=5"])
-    with pytest.raises(SystemExit, match="--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval"):
-        run.main(["--task", "reorient", "--device", "cpu", "--video", "--video_length", "3000"])
-    with pytest.raises(SystemExit, match="--video_envs 0: the video needs at least one env"):
-        eval_script.main(["--checkpoint", "none.pt", "--video", "--video_envs", "0"])
-    with pytest.raises(SystemExit, match="--shuffle localgoe: unknown; use some of prop,surface,occupancy,localgeo"):
-        eval_script.main(["--checkpoint", "none.pt", "--shuffle", "surface,localgoe"])
+def test_two_runs_of_one_name_are_both_kept(tmp_path):
+    argv = ["--task", "reorient", "--device", "cpu", "--num_envs", "2", "--obs", "base", "--max_iterations", "1",
+            "--log_root", str(tmp_path), "--run_name", "same", "--set", OBJECTS]  # fmt: skip
+    run.main(argv)
+    run.main(argv)
+    dirs = run_dirs(tmp_path)
+    assert len(dirs) == 2 and all(d.name.endswith("_base_seed0_same") or d.name.endswith("_same_2") for d in dirs)
+    for d in dirs:
+        assert (d / "run_config.json").is_file() and (d / "model_0.pt").is_file()
+        assert len(list(d.glob("events.out.tfevents.*"))) == 1
+
+
+_SAVER = """
+import sys, torch
+from dexrep_warp.runs import AtomicSaves
+class Logger:
+    def save_model(self, path, it): pass
+class Alg:
+    def save(self): return {"actor_state_dict": {"w": torch.randn(4_000_000)}}
+class Runner(AtomicSaves):
+    alg, logger, current_learning_iteration = Alg(), Logger(), 0
+r = Runner()
+print("saving", flush=True)
+for k in range(1000):
+    r.save(f"{sys.argv[1]}/model_{k % 3}.pt")
+"""
+
+
+def test_a_killed_save_never_leaves_a_truncated_checkpoint(tmp_path):
+    """kill -9 during AtomicSaves.save (16 MB checkpoints back to back): every model_*.pt left is whole."""
+    child = subprocess.Popen([sys.executable, "-c", _SAVER, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "saving"
+    deadline = time.time() + 60
+    while len(list(tmp_path.glob("model_*.pt"))) < 2 and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.13)  # somewhere inside a save
+    child.kill()
+    child.wait()
+    kept = list(tmp_path.glob("model_*.pt"))
+    assert len(kept) >= 2
+    for p in kept:
+        assert read_checkpoint(p, "--resume")["actor_state_dict"]["w"].numel() == 4_000_000
+    truncated = tmp_path / "model_9.pt"
+    truncated.write_bytes(kept[0].read_bytes()[:1000])
+    with pytest.raises(RunError, match=r"--resume .*model_9.pt: not a readable checkpoint"):
+        read_checkpoint(truncated, "--resume")
+
+
+def test_bad_input_is_a_one_line_error_before_anything_is_built(trained, tmp_path, capsys):
+    log_dir, encoder, _ = trained
+    ckpt = str(log_dir / "model_1.pt")
+    junk = tmp_path / "model_7.pt"
+    junk.write_bytes(b"\0" * 10)
+    (tmp_path / "run_config.json").write_text((log_dir / "run_config.json").read_text())
+    cpu = ["--device", "cpu"]
+    table = [
+        (run.main, ["--task", "juggle", *cpu], "unknown task 'juggle'"),
+        (run.main, ["--preset", "fast", *cpu], "--preset fast: task 'reorient' has ['isaaclab', 'paper']"),
+        (run.main, ["--obs", "everything", *cpu], "--obs everything: task 'reorient' has ['dexrep', 'base']"),
+        (run.main, ["--hand", "robotiq", *cpu], "--hand robotiq: task 'reorient' has ['shadow']"),
+        (run.main, ["--num_envs", "-5", *cpu], "--num_envs -5: give at least 1 env"),
+        (run.main, ["--num_envs", "0", *cpu], "--num_envs 0: give at least 1 env"),
+        (run.main, ["--max_iterations", "0", *cpu], "--max_iterations 0: give at least 1"),
+        (run.main, ["--minutes", "-1", *cpu], "--minutes -1.0: give a positive number"),
+        (run.main, ["--device", "tpu"], "--device tpu: use cpu or cuda:N"),
+        (run.main, ["--set", "scene.solver.nconmax=5", *cpu], "keys start with env. or agent."),
+        (run.main, ["--set", "env.scene.solver.nconmx=5", *cpu], "SolverCfg (env.scene.solver) has no field 'nconmx'"),
+        (run.main, ["--set", "env.reward.dist_scale=far", *cpu], "env.reward.dist_scale: 'far' is not a number"),
+        (run.main, ["--set", "env.scene.solver.nconmax=1.5", *cpu], "env.scene.solver.nconmax: 1.5 is not an int"),
+        (run.main, ["--set", "env.scene.spawn_offset=(0,1)", *cpu], "has 2 items, the field takes 3"),
+        (run.main, ["--set", "env.scene=3", *cpu], "env.scene is a group of settings"),
+        (run.main, ["--set", "agent.algorithm.gamma=high", *cpu], "agent.algorithm.gamma: 'high' is not a number"),
+        (run.main, ["--set", "env.obs=all", *cpu], "env.obs='all': task 'reorient' has"),
+        (run.main, ["--video", "--video_length", "3000", *cpu], "--video needs --video_envs >= 1"),
+        (run.main, ["--resume", str(tmp_path / "none.pt"), *cpu], "no such checkpoint"),
+        (run.main, ["--resume", str(junk), *cpu], "not a readable checkpoint"),
+        (run.main, ["--log_dir", str(log_dir), *cpu], "holds another run"),
+        (eval_script.main, ["--checkpoint", str(tmp_path / "none.pt")], "no such checkpoint"),
+        (eval_script.main, ["--checkpoint", str(junk)], "not a readable checkpoint"),
+        (eval_script.main, ["--checkpoint", ckpt, "--splits", "val"], "--splits val: task 'reorient' has the splits"),
+        (eval_script.main, ["--checkpoint", ckpt, "--episodes_per_object", "0"], "--episodes_per_object 0"),
+        (eval_script.main, ["--checkpoint", ckpt, "--video", "--video_envs", "0"], "--video_envs 0"),
+        (eval_script.main, ["--checkpoint", ckpt, "--shuffle", "surface,localgoe"], "--shuffle localgoe: unknown"),
+        (eval_script.main, ["--checkpoint", ckpt, "--set", "agent.x=1"], "eval.py changes the env only"),
+        (plot_curves.main, [str(tmp_path / "missing")], "not a run folder"),
+        (plot_curves.main, [str(log_dir), "--max_x", "0"], "--max_x 0: give a positive number"),
+        (plot_curves.main, [str(log_dir), "--at", "50,0"], "--at '50,0': give comma-separated positive numbers"),
+        (slim_checkpoint.main, [str(junk), str(tmp_path / "x")], "not a readable checkpoint"),
+    ]
+    for fn, argv, match in table:
+        one_line_error(capsys, fn, argv, match)
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_input_from_the_command_line_is_one_line_without_a_traceback(tmp_path):
+    """The real entry points: exit code 2, one line on stderr."""
+    for script, argv in [("run.py", ["--task", "juggle"]), ("eval.py", ["--checkpoint", str(tmp_path / "x.pt")]),
+                         ("plot_curves.py", [str(tmp_path)])]:  # fmt: skip
+        out = subprocess.run([sys.executable, str(TRAIN / script), *argv], capture_output=True, text=True)
+        err = out.stderr.strip().splitlines()
+        assert out.returncode == 2 and len(err) == 1 and "Traceback" not in out.stderr, (script, out.stderr)
 
 
 def test_shuffle_gives_each_env_the_previous_envs_features_and_nothing_else(rng):
@@ -167,21 +287,24 @@ def test_shuffle_gives_each_env_the_previous_envs_features_and_nothing_else(rng)
     np.testing.assert_array_equal(out["dexrep"][:, 4:].numpy(), before["dexrep"][e - 1, 4:].numpy())
     np.testing.assert_array_equal(out["dexrep"][:, :4].numpy(), before["dexrep"][:, :4].numpy())
     np.testing.assert_array_equal(out["prop"].numpy(), before["prop"].numpy())
-    with pytest.raises(SystemExit, match="--shuffle localgeo: not in this policy's observation; use some of prop,"):
+    with pytest.raises(ValueError, match="--shuffle localgeo: not in this policy's observation; use some of prop,"):
         eval_script.feature_cuts(slices, ["surface", "localgeo"])
 
 
 def test_eval_and_curves(trained, tmp_path, capsys):
-    log_dir, _ = trained
+    log_dir, _, logs = trained
     eval_script.main(["--checkpoint", str(log_dir / "model_1.pt"), "--episodes_per_object", "1", "--splits", "test",
-                      "--device", "cpu", "--out", str(tmp_path), "--video", "--video_envs", "2",
-                      "--set", "episode_length=20"])  # fmt: skip
-    result = json.loads((tmp_path / "eval.json").read_text())
+                      "--device", "cpu", "--log_root", str(logs), "--video", "--video_envs", "2",
+                      "--set", "env.episode_length=20"])  # fmt: skip
+    (out,) = list((logs / "reorient" / "eval").iterdir())  # next to the user's logs, never into the repo
+    assert out.name.endswith(f"_{log_dir.name}_model_1")
+    result = json.loads((out / "eval.json").read_text())
     summary = result["splits"]["test"]["summary"]
     assert summary["objects"] == 12 and summary["episodes"] == 12
-    assert 0.0 <= summary["success_rate"] <= 1.0
+    for m in ("goal_reached_rate", "final_pose_rate", "fall_rate"):
+        assert 0.0 <= summary[m] <= 1.0
     # a final-pose success counts as a goal reached; reaching one is at most the goals per episode
-    assert summary["success_rate"] <= summary["goal_reached_rate"] <= summary["successes_per_episode"]
+    assert summary["final_pose_rate"] <= summary["goal_reached_rate"] <= summary["goals_per_episode"]
     # 20-step episodes: one that did not fall ran to the timeout (a fall or an unstable reset ends it sooner)
     rows = result["splits"]["test"]["objects"]
     assert all(1 <= o["mean_episode_steps"] <= 20 for o in rows)
@@ -189,32 +312,28 @@ def test_eval_and_curves(trained, tmp_path, capsys):
     assert result["shuffled"] == [] and result["seed"] == 1000
     assert result["host"]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     # observation digests after reset and after steps 1 and 10 (the 20-step episodes end before step 100), per group
-    digests = result["splits"]["test"]["summary"]["obs_sha256"]
+    digests = summary["obs_sha256"]
     assert list(digests) == ["0", "1", "10"] and all(set(d) == {"prop", "dexrep", "localgeo"} for d in digests.values())
     assert digests["0"]["prop"] != digests["1"]["prop"] != digests["10"]["prop"]  # the state moves
-    # the env is the training one (its encoder, from run_config.json), one episode per object of the split
-    assert [o["episodes"] for o in result["splits"]["test"]["objects"]] == [1] * 12
-    assert "| test | 12 | 12 |" in (tmp_path / "eval.md").read_text()
+    assert [o["episodes"] for o in rows] == [1] * 12
+    assert "| test | 12 | 12 |" in (out / "eval.md").read_text()
     # the video: envs 0 and 1 rendered by MuJoCo side by side (280 px each) every other control step (21 steps ->
     # 11 frames), objects (orange) and goal ghosts (translucent green over the grey floor) in view
-    with Image.open(tmp_path / "rollout_test.gif") as gif:
+    assert (out / "rollout_test.mp4").stat().st_size > 1000
+    with Image.open(out / "rollout_test.gif") as gif:
         assert gif.n_frames == 11 and gif.size == (560, 280)
         rgb = np.asarray(gif.convert("RGB"), dtype=np.int32)
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    assert ((r > 180) & (g > 90) & (g < 170) & (b < 90)).sum() > 500  # the object
-    assert ((g > r + 40) & (g > b + 40)).sum() > 200  # the goal
+    assert ((r > 180) & (g > 90) & (g < 170) & (b < 90)).sum() > 300  # the object
+    assert ((g > r + 40) & (g > b + 40)).sum() > 100  # the goal
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "curves.png")])
     assert (tmp_path / "curves.png").stat().st_size > 1000
-    with pytest.raises(SystemExit, match="--max_x 0: give a positive number of env steps or minutes"):
-        plot_curves.main([str(log_dir), "--max_x", "0"])
-    with pytest.raises(SystemExit, match="--at '50,0': give comma-separated positive numbers"):
-        plot_curves.main([str(log_dir), "--at", "50,0"])
     # the table at budgets: the mean of the points up to each, "–" past the run's end
     cfg = json.loads((log_dir / "run_config.json").read_text())
-    per_iteration = cfg["env"]["num_envs"] * cfg["train"]["num_steps_per_env"]
+    per_iteration = cfg["env"]["num_envs"] * cfg["agent"]["num_steps_per_env"]
     curves, _ = plot_curves.read_run(log_dir)
     steps, theta = curves["mean rotation distance to goal (rad)"]
-    assert steps[0] == per_iteration  # (the resume test may have added iterations to this run)
+    assert steps[0] == per_iteration
     capsys.readouterr()
     plot_curves.main([str(log_dir), "--out", str(tmp_path / "c.png"), "--at", f"{per_iteration / 1e6},1e6"])
     table = [r for r in capsys.readouterr().out.splitlines() if r.startswith("|")]

@@ -15,7 +15,7 @@ built scene, +20 % physics time):
   redraw_objects[row copy]  the reset's object re-draw alone; notify_model_changed[set_const] what it replaced
   env[per_step bf16]  the full env step with the authors' per-step Local-Geo encoder (bf16 autocast)
   env[step graph], env+policy[step graph] (GPU) the same with the whole control step as one CUDA graph
-             (ReorientEnvCfg.step_graph)
+             (HandEnvCfg.step_graph)
   physics[in torch graph] (GPU) the physics alone, captured into a torch CUDA graph as the step graph captures it
   physics[last]  Newton's graph again at the end: how far the state drifted over the stages
 After each stage the mean solver iterations and contacts per world; then the per-part breakdown of the env step
@@ -26,7 +26,6 @@ After each stage the mean solver iterations and contacts per world; then the per
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import statistics
@@ -54,7 +53,7 @@ ENV_STEP_PARTS = ("scene.simulate", "_unstable", "_log", "_reset_envs", "_comput
 
 
 def _wrap_parts(env, wrap) -> list:
-    """Replace each part of ReorientEnv._step (an env or scene method) by wrap(label, method); returns the owners."""
+    """Replace each part of HandEnv._step (an env or scene method) by wrap(label, method); returns the owners."""
     owners = []
     for name in ENV_STEP_PARTS:
         owner = env.scene if name.startswith("scene.") else env
@@ -70,7 +69,7 @@ def _unwrap_parts(owners) -> None:
 
 
 def breakdown_env_step(env, env_step, path: Path, steps: int = 20) -> dict[str, float]:
-    """Where an env step's time goes: ms per step in each part of ReorientEnv._step, and the rest ("other":
+    """Where an env step's time goes: ms per step in each part of HandEnv._step, and the rest ("other":
     clamping and scaling actions, the reward, goal refresh).
 
     On the GPU, CUDA events around each part on the env's stream: a part's time is its span on the GPU
@@ -170,8 +169,8 @@ def main(argv=None):
     from dexrep_warp import localgeo as lg
     from dexrep_warp.assets import manifest as mf
     from dexrep_warp.policy import DexRepModel
-    from dexrep_warp.tasks.agents import reorient_ppo
-    from dexrep_warp.tasks.reorient import ReorientEnv, ReorientEnvCfg
+    from dexrep_warp.tasks.agents import PRESETS, ppo
+    from dexrep_warp.tasks.reorient import OBS_PRESETS, ReorientEnv, ReorientEnvCfg
 
     wp.config.quiet = True
     card = torch.cuda.get_device_name(0) if ON_GPU else "cpu"
@@ -290,13 +289,14 @@ def main(argv=None):
         stage("physics", physics)
         stage("env", env_step)
         # the same step with the plain scan instead of the default search (same features, other kernel)
-        default_dexrep = env.dexrep
+        default_dexrep = env.dexrep["shadow"]
         hand = default_dexrep.hand
         other = "scan" if default_dexrep.nearest_search != "scan" else "chunks_block"
-        other_hand = dataclasses.replace(hand, config=dataclasses.replace(hand.config, nearest_search=other))
-        env.dexrep = dw.DexRepExtractor(other_hand, sc.hand_body_names + ["object"], env.clouds, E)
+        other_hand = hand.with_config(nearest_search=other)
+        names = sc.hands[0].world_body_names(sc.bodies_per_world)
+        env.dexrep["shadow"] = dw.DexRepExtractor(other_hand, names, env.clouds, E)
         stage(f"env[{other} search]", env_step)
-        env.dexrep = default_dexrep
+        env.dexrep["shadow"] = default_dexrep
         redraw = env.cfg.scene.redraw_objects
         env.cfg.scene.redraw_objects = not redraw  # the other object assignment, same env
         stage("env[objects fixed]" if redraw else "env[objects re-drawn]", env_step)
@@ -311,7 +311,7 @@ def main(argv=None):
             stage("redraw_objects[row copy]", redraw_half)
             flags = newton.ModelFlags.BODY_INERTIAL_PROPERTIES
             stage("notify_model_changed[set_const]", lambda: sc.solver.notify_model_changed(flags), 10)
-        cfg = reorient_ppo("paper", "dexrep")
+        cfg = ppo(PRESETS[0], OBS_PRESETS["dexrep"]).to_rsl_rl(seed=0)  # the default preset's actor
         obs = env.get_observations()
         actor_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
         actor = DexRepModel(obs, cfg["obs_groups"], "actor", env.num_actions, **actor_cfg).to(env.device).eval()
@@ -333,7 +333,7 @@ def main(argv=None):
         cached, env.localgeo = env.localgeo, per_step
         stage("env[per_step bf16]", env_step, max(10, args.reps // 5))
         env.localgeo = cached
-        if ON_GPU:  # the whole control step as one CUDA graph (ReorientEnvCfg.step_graph); last: it is captured once
+        if ON_GPU:  # the whole control step as one CUDA graph (HandEnvCfg.step_graph); last: it is captured once
             env.cfg.step_graph = True
             stage("env[step graph]", env_step)
             stage("env+policy[step graph]", env_policy)

@@ -1,41 +1,47 @@
-"""Evaluate a trained policy on the seen (train) and unseen (test) objects.
+"""Evaluate a trained policy on the seen (train) and unseen (test) objects of its task.
 
-    python train/eval.py --checkpoint logs/reorient/dexrep_seed0/model_4999.pt --episodes_per_object 10
+    python train/eval.py --checkpoint logs/reorient/RUN/model_4999.pt --episodes_per_object 100
 
 Deterministic policy (the mean action), one episode per env, ``--episodes_per_object`` envs per object (objects
 assigned round-robin and kept: no re-draw at reset), the env configured as in training (its run_config.json, then
---set). Per object and per split: success rate (final rotation distance < 0.1 rad, the paper's text), goal-reached
-rate (episodes that reached at least one goal: the success rate the authors' code computes, and so the one behind
-the paper's numbers), successes per episode (goals reached, each re-drawn in place), mean episode reward, fall rate
-(the object dropped past the fall distance) and mean episode length. Prints the table and writes eval.json and
-eval.md next to the checkpoint (or to --out); --video adds rollout_<split>.gif: the first 300 steps of the first
---video_envs envs (one object each), tiled, drawn by MuJoCo's renderer (headless EGL) at real time, the goal shown
-as a translucent green copy of the object. --shuffle FEATURES (some of prop, surface, occupancy, localgeo) is a
-test-time ablation: each env's policy sees those features of the env before it (another object, another episode; the
-same distribution), so the drop in return and the rise in falls show how much the policy relies on them. eval.json
-also keeps the host (the card, or the CPU model and the instruction set torch dispatches to; library versions) and,
-per split, a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256): where two
-evaluations that should agree part ways.
+--set env.<field>=...). Per object and per split: the task's per-episode metrics (reorientation: goal_reached_rate --
+the episode reached at least one goal, the success rate of the authors' code and so of the paper's tables --,
+goals_per_episode, final_pose_rate -- within tolerance at the last step, the paper's text --, fall_rate), with the
+mean episode return and length. Prints the table and writes eval.json and eval.md to --out (default
+logs/<task>/eval/<date>_<time>_<run>_<checkpoint>/). --video adds rollout_<split>.mp4 / .gif: the first 300 steps of
+the first --video_envs envs (one object each), tiled. --shuffle FEATURES (of the task's feature sets) is a test-time
+ablation: each env's policy sees those features of the env before it (another object, another episode; the same
+distribution), so the drop in return and the rise in falls show how much the policy relies on them. eval.json also
+keeps the host (the card, or the CPU model and the instruction set torch dispatches to; library versions) and, per
+split, a digest of each observation group after reset and after steps 1, 10 and 100 (obs_sha256).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
-import json
+import os
 import sys
+import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run import apply_overrides, config_from_dict, localgeo_digest  # noqa: E402
+from dexrep_warp.configs import ConfigError, apply_overrides, from_dict
+from dexrep_warp.rl import RunnerCfg
+from dexrep_warp.runs import RunError, read_checkpoint, read_run_config, runner_class, write_json_atomic
+
+
+def fail(message: str) -> None:
+    print(f"eval.py: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def feature_cuts(slices: dict[str, tuple[str, slice]], names: list[str]) -> list[tuple[str, slice]]:
     unknown = [n for n in names if n not in slices]
     if unknown:
-        raise SystemExit(f"--shuffle {','.join(unknown)}: not in this policy's observation; use some of "
+        raise ValueError(f"--shuffle {','.join(unknown)}: not in this policy's observation; use some of "
                          f"{','.join(slices)}")  # fmt: skip
     return [slices[n] for n in names]
 
@@ -75,45 +81,39 @@ def host_info(device: str) -> dict:
     return {**where, "torch": torch.__version__, "warp": wp.config.version}
 
 
-def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
+def evaluate_split(spec, run_config: dict, checkpoint: str, split: str, per_object: int, device: str, seed: int,
                    overrides: list[str] = (), video: Path | None = None, video_envs: int = 1,
                    video_steps: int = 300, shuffle: list[str] = ()):  # fmt: skip
-    from rsl_rl.runners import OnPolicyRunner
-
     from dexrep_warp.assets import manifest as mf
-    from dexrep_warp.tasks import get_task
     from dexrep_warp.tasks.render import RolloutRecorder
 
-    task = get_task(run_config["task"])
-    names = mf.split_objects(run_config["task"], split)
-    env_cfg = apply_overrides(config_from_dict(task.env_cfg(), run_config["env"]), list(overrides))
-    env_cfg.device, env_cfg.seed, env_cfg.obs, env_cfg.split = device, seed, run_config["obs"], split
+    names = mf.split_objects(spec.env.split_task, split)
+    env_cfg = from_dict(type(spec.env_cfg()), run_config["env"], f"{checkpoint}: run_config.json env")
+    env_cfg = apply_overrides(_Root(env_cfg), overrides).env
+    env_cfg.device, env_cfg.seed, env_cfg.split = device, seed, split
     env_cfg.num_envs, env_cfg.objects = per_object * len(names), None
     env_cfg.scene.redraw_objects = False  # env e keeps object e % len(names) for the whole evaluation
-    trained_with, now = run_config.get("localgeo_encoder_sha256"), localgeo_digest(env_cfg)
-    if trained_with is not None and trained_with != now:  # runs before this check was added record none
-        raise SystemExit(f"--checkpoint {checkpoint}: trained with Local-Geo weights sha256 {trained_with}, these are "
-                         f"{now}; pass --set localgeo_encoder=<the weights it was trained with>")  # fmt: skip
-    env = task.env(env_cfg)
-    train_cfg = run_config["train"]
-    runner = OnPolicyRunner(env, train_cfg, log_dir=None, device=device)
-    runner.load(
-        checkpoint,
-        load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False},
-        map_location=device,
-    )  # a GPU-trained checkpoint evaluates on the CPU too
+    env = spec.env(env_cfg)
+    agent = from_dict(RunnerCfg, run_config["agent"], f"{checkpoint}: run_config.json agent")
+    runner = runner_class(agent.class_name)(env, agent.to_rsl_rl(seed=seed), log_dir=None, device=device)
+    try:
+        runner.load(
+            checkpoint,
+            load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False},
+            map_location=device,
+        )  # a GPU-trained checkpoint evaluates on the CPU too
+    except RuntimeError as e:  # a state dict of another network
+        raise RunError(f"--checkpoint {checkpoint}: does not fit the policy its run_config.json describes "
+                       f"({str(e).splitlines()[0][:100]})") from None  # fmt: skip
     policy = runner.get_inference_policy(device)
     cuts = feature_cuts(env.observation_slices(), list(shuffle))
     E = env.num_envs
     finished = torch.zeros(E, dtype=torch.bool, device=env.device)
-    success = torch.zeros(E, device=env.device)
-    goals = torch.zeros(E, device=env.device)
-    ep_reward = torch.zeros(E, device=env.device)
-    fell = torch.zeros(E, dtype=torch.bool, device=env.device)
+    outcome = {m: torch.zeros(E, device=env.device) for m in spec.metrics}
+    ep_return = torch.zeros(E, device=env.device)
     ep_steps = torch.zeros(E, device=env.device)
     obs = env.get_observations()
     digests = {"0": observation_digest(obs)}  # after reset, then after steps 1, 10 and 100
-    tol = env.cfg.reward.success_tolerance
     recorder = RolloutRecorder(env, video_envs) if video is not None else None
     with torch.inference_mode():
         for step in range(env.max_episode_length + 1):
@@ -122,11 +122,10 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
             if step + 1 in (1, 10, 100):
                 digests[str(step + 1)] = observation_digest(obs)
             live = ~finished
-            ep_reward += reward * live
+            ep_return += reward * live
             now = done & live  # this env's (first) episode ends here: the env reports its outcome
-            success = torch.where(now, env.last_episode_success.float(), success)
-            goals = torch.where(now, env.last_episode_goals, goals)
-            fell = torch.where(now, env.last_episode_fell, fell)
+            for m in spec.metrics:
+                outcome[m] = torch.where(now, env.last_episode[m], outcome[m])
             ep_steps = torch.where(now, float(step + 1), ep_steps)
             finished |= done
             if recorder is not None and step < video_steps:
@@ -136,90 +135,120 @@ def evaluate_split(run_config: dict, checkpoint: str, split: str, per_object: in
                 if bool(finished.all()):
                     break
     if recorder is not None:
+        paths = recorder.save(video)
         recorder.close()
-        print(f"  wrote {video} ({recorder.save(video)} frames)")
+        print(f"  wrote {', '.join(str(p) for p in paths)}")
     ids = env.scene.object_id.long()
-    rows = []
-    for k, name in enumerate(names):
-        m = ids == k
-        rows.append(
-            {
-                "object": name,
-                "episodes": int(m.sum()),
-                "success_rate": float(success[m].mean()),
-                "goal_reached_rate": float((goals[m] > 0).float().mean()),
-                "successes_per_episode": float(goals[m].mean()),
-                "mean_reward": float(ep_reward[m].mean()),
-                "fall_rate": float(fell[m].float().mean()),
-                "mean_episode_steps": float(ep_steps[m].mean()),
-            }
-        )
-    summary = {"split": split, "objects": len(names), "episodes": E, "success_rate": float(success.mean()),
-               "goal_reached_rate": float((goals > 0).float().mean()), "successes_per_episode": float(goals.mean()),
-               "mean_reward": float(ep_reward.mean()), "fall_rate": float(fell.float().mean()),
-               "mean_episode_steps": float(ep_steps.mean()), "success_tolerance": tol,
-               "obs_sha256": digests}  # fmt: skip
+
+    def stats(m):
+        return {"episodes": int(m.sum()), **{k: float(v[m].mean()) for k, v in outcome.items()},
+                "mean_return": float(ep_return[m].mean()), "mean_episode_steps": float(ep_steps[m].mean())}  # fmt: skip
+
+    rows = [{"object": name, **stats(ids == k)} for k, name in enumerate(names)]
+    summary = {"split": split, "objects": len(names), **stats(torch.ones_like(finished)), "obs_sha256": digests}
     return summary, rows
 
 
+@dataclasses.dataclass
+class _Root:
+    """--set env.<field>=... on an env config alone."""
+
+    env: object
+
+
 def main(argv=None):
-    from dexrep_warp.tasks.reorient import FEATURE_SETS  # what --shuffle may name
+    try:
+        return evaluate(argv)
+    except (ConfigError, RunError, ValueError) as e:
+        if os.environ.get("DEXREP_TRACEBACK"):
+            raise
+        fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+
+
+def evaluate(argv=None):
+    from dexrep_warp.assets import manifest as mf
+    from dexrep_warp.tasks import get_task
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--episodes_per_object", type=int, default=10)
-    ap.add_argument("--splits", default="train,test")
+    ap.add_argument("--splits", default="train,test", help="comma-separated splits of the task's objects")
     ap.add_argument("--device", default=None)
     ap.add_argument("--seed", type=int, default=1000, help="eval seed (spawn poses and goals)")
-    ap.add_argument("--out", default=None, help="folder for eval.json / eval.md (default: the checkpoint's)")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
-    ap.add_argument("--video", action="store_true", help="also write rollout_<split>.gif (300 steps)")
+    ap.add_argument("--out", default=None, help="folder for eval.json / eval.md (default: under logs/<task>/eval/)")
+    ap.add_argument("--log_root", default="logs")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env.<field>=... overrides")
+    ap.add_argument("--video", action="store_true", help="also write rollout_<split>.mp4 / .gif (300 steps)")
     ap.add_argument("--video_envs", type=int, default=1, help="envs in the video, tiled (one object each)")
-    ap.add_argument("--shuffle", default="", help="features each env takes from the env before it (ablation): "
-                    f"some of {','.join(FEATURE_SETS)}")  # fmt: skip
+    ap.add_argument("--shuffle", default="", help="features each env takes from the env before it (ablation)")
     args = ap.parse_args(argv)
-    shuffle = [n for n in args.shuffle.split(",") if n]
-    unknown = [n for n in shuffle if n not in FEATURE_SETS]
-    if unknown:  # before the env is built (minutes); whether this policy's observation has them is checked there
-        raise SystemExit(f"--shuffle {','.join(unknown)}: unknown; use some of {','.join(FEATURE_SETS)}")
+    # everything checked before an env is built (minutes)
+    if args.episodes_per_object < 1:
+        raise ValueError(f"--episodes_per_object {args.episodes_per_object}: give at least 1")
     if args.video_envs < 1:
-        raise SystemExit(f"--video_envs {args.video_envs}: the video needs at least one env")
-    ckpt = Path(args.checkpoint)
-    cfg_path = ckpt.parent / "run_config.json"
-    if not ckpt.is_file() or not cfg_path.is_file():
-        raise SystemExit(f"--checkpoint {ckpt}: need the checkpoint and its run_config.json beside it")
-    run_config = json.loads(cfg_path.read_text())
+        raise ValueError(f"--video_envs {args.video_envs}: the video needs at least one env")
+    for item in args.set:
+        if not item.startswith("env."):
+            raise ValueError(f"--set {item}: eval.py changes the env only (env.<field>=...)")
+    read_checkpoint(args.checkpoint, "--checkpoint")
+    run_config = read_run_config(args.checkpoint, "--checkpoint")
+    spec = get_task(run_config["task"])
+    splits = [s for s in args.splits.split(",") if s]
+    known = mf.load_manifest()["splits"][spec.env.split_task]
+    unknown = [s for s in splits if s not in known]
+    if unknown or not splits:
+        raise ValueError(f"--splits {args.splits}: task {spec.name!r} has the splits {sorted(known)}")
+    shuffle = [n for n in args.shuffle.split(",") if n]
+    unknown = [n for n in shuffle if n not in spec.feature_sets]
+    if unknown:
+        raise ValueError(f"--shuffle {','.join(unknown)}: unknown; use some of {','.join(spec.feature_sets)}")
     device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
-    results = {"checkpoint": str(ckpt), "obs": run_config["obs"], "task": run_config["task"], "seed": args.seed,
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: torch finds no CUDA device here; use --device cpu")
+    ckpt = Path(args.checkpoint)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
+        out = Path(args.log_root) / spec.name / "eval" / f"{stamp}_{ckpt.parent.name}_{ckpt.stem}"
+        out.mkdir(parents=True, exist_ok=False)
+    results = {"checkpoint": str(ckpt), "task": spec.name, "obs": run_config["obs"], "seed": args.seed,
                "overrides": args.set, "shuffled": shuffle, "host": host_info(device), "splits": {}}  # fmt: skip
-    out = Path(args.out or ckpt.parent)
-    out.mkdir(parents=True, exist_ok=True)
-    for split in args.splits.split(","):
-        video = out / f"rollout_{split}.gif" if args.video else None
-        summary, rows = evaluate_split(run_config, str(ckpt), split, args.episodes_per_object, device, args.seed,
-                                       args.set, video, args.video_envs, shuffle=shuffle)  # fmt: skip
+    for split in splits:
+        video = out / f"rollout_{split}" if args.video else None
+        summary, rows = evaluate_split(spec, run_config, str(ckpt), split, args.episodes_per_object, device,
+                                       args.seed, args.set, video, args.video_envs, shuffle=shuffle)  # fmt: skip
         results["splits"][split] = {"summary": summary, "objects": rows}
-    (out / "eval.json").write_text(json.dumps(results, indent=1))
-    ablation = f" (shuffled: {', '.join(shuffle)})" if shuffle else ""
-    lines = [f"# {run_config['task']} / {run_config['obs']}: {ckpt.name}{ablation}", "",
-             "| split | objects | episodes | success % (final pose) | goal reached % (authors' success) | "
-             "successes / episode | mean reward | fell % | episode steps |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
-    for split, r in results["splits"].items():
-        s = r["summary"]
-        lines.append(f"| {split} | {s['objects']} | {s['episodes']} | {100 * s['success_rate']:.1f} | "
-                     f"{100 * s['goal_reached_rate']:.1f} | {s['successes_per_episode']:.2f} | "
-                     f"{s['mean_reward']:.1f} | {100 * s['fall_rate']:.1f} | "
-                     f"{s['mean_episode_steps']:.0f} |")  # fmt: skip
-    for split, r in results["splits"].items():
-        lines += ["", f"## {split}", "", "| object | success % (final pose) | goal reached % | successes / episode | "
-                  "mean reward | fell % | episode steps |", "|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
-        lines += [f"| {o['object']} | {100 * o['success_rate']:.1f} | {100 * o['goal_reached_rate']:.1f} | "
-                  f"{o['successes_per_episode']:.2f} | {o['mean_reward']:.1f} | {100 * o['fall_rate']:.1f} | "
-                  f"{o['mean_episode_steps']:.0f} |" for o in r["objects"]]  # fmt: skip
+    write_json_atomic(out / "eval.json", results)
+    lines = report(results, spec.metrics, ckpt)
     (out / "eval.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines[: 4 + len(results["splits"])]))
     print(f"wrote {out / 'eval.json'} and {out / 'eval.md'}")
+
+
+def report(results: dict, metrics: tuple[str, ...], ckpt: Path) -> list[str]:
+    """eval.md: the summary per split, then per object; rates in %, counts and returns as they are."""
+    ablation = f" (shuffled: {', '.join(results['shuffled'])})" if results["shuffled"] else ""
+
+    def cell(k, v):
+        return f"{100 * v:.1f}" if k.endswith("_rate") else f"{v:.2f}"
+
+    cols = [*metrics, "mean_return", "mean_episode_steps"]
+    heads = [c.replace("_rate", " %") for c in cols]
+    lines = [f"# {results['task']} / {results['obs']}: {ckpt.name}{ablation}", "",
+             "| split | objects | episodes | " + " | ".join(heads) + " |",
+             "|---|---:|---:|" + "---:|" * len(cols)]  # fmt: skip
+    for split, r in results["splits"].items():
+        s = r["summary"]
+        cells = " | ".join(cell(c, s[c]) for c in cols)
+        lines.append(f"| {split} | {s['objects']} | {s['episodes']} | {cells} |")
+    for split, r in results["splits"].items():
+        lines += ["", f"## {split}", "", "| object | episodes | " + " | ".join(heads) + " |",
+                  "|---|---:|" + "---:|" * len(cols)]  # fmt: skip
+        lines += [f"| {o['object']} | {o['episodes']} | " + " | ".join(cell(c, o[c]) for c in cols) + " |"
+                  for o in r["objects"]]  # fmt: skip
+    return lines
 
 
 if __name__ == "__main__":

@@ -1,9 +1,10 @@
 """Training curves from rsl-rl TensorBoard logs vs env steps (or training minutes), one line per run: goal-reached
-and final-pose success rates, episode return, goals reached per episode, rotation distance and fall rate; a dotted
-line in the run's colour marks each point where it was resumed. With --at, also a table of each run's curves at
-those budgets, each value the mean of the last 50 logged iterations up to there (as docs/results.md reports them).
+and final-pose rates, episode return, goals reached per episode, rotation distance and fall rate; a dotted line in
+the run's colour marks each point where it was resumed. A resumed run (its own folder, run.py --resume) is drawn
+with the runs it continued (run_config.json's resumed_from). With --at, also a table of each run's curves at those
+budgets, each value the mean of the last 50 logged iterations up to there (as docs/results.md reports them).
 
-python train/plot_curves.py logs/reorient/dexrep_seed0 logs/reorient/base_seed0 --out docs/curves.png
+python train/plot_curves.py logs/reorient/*_dexrep_seed0 logs/reorient/*_base_seed0 --out curves.png
 python train/plot_curves.py RUN_A RUN_B --x minutes --at 7,14 --out cmp.png   # equal wall-clock budgets
 """
 
@@ -11,18 +12,32 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 # rsl-rl's Training/mean_reward is the mean of per-episode reward sums. The goal-reached rate is the authors' code's
-# success rate (logged since session 11: older event files lack it); the final-pose one is the paper's text's
+# success rate, the final-pose one the paper's text's (docs/paper_fidelity.md). Each label: its tag, then the tag
+# runs before dexrep-warp 0.2 logged it under
 TAGS = {
-    "goal reached at least once (authors' success rate)": "Episode/goal_reached_rate",
-    "final-pose success rate": "Episode/success_rate",
-    "mean episode return": "Training/mean_reward",
-    "goals reached per episode": "Episode/successes_per_episode",
-    "mean rotation distance to goal (rad)": "Episode/mean_theta",
-    "fall rate": "Episode/fall_rate",
+    "goal reached at least once (the paper's success rate)": ("Episode/goal_reached_rate",),
+    "final-pose rate": ("Episode/final_pose_rate", "Episode/success_rate"),
+    "mean episode return": ("Training/mean_reward",),
+    "goals reached per episode": ("Episode/goals_per_episode", "Episode/successes_per_episode"),
+    "mean rotation distance to goal (rad)": ("Episode/mean_theta",),
+    "fall rate": ("Episode/fall_rate",),
 }
+
+
+def run_segments(log_dir: Path) -> list[Path]:
+    """The folders of a run, oldest first: a resumed run's run_config.json names the checkpoint it continued."""
+    segments, seen = [], set()
+    d = log_dir
+    while d is not None and d not in seen and (d / "run_config.json").is_file():
+        seen.add(d)
+        segments.append(d)
+        resumed = json.loads((d / "run_config.json").read_text()).get("resumed_from")
+        d = Path(resumed["checkpoint"]).parent if resumed else None
+    return segments[::-1]
 
 
 def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[float], list[float]]], list[float]]:
@@ -38,19 +53,25 @@ def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[
         raise ValueError(f"x={x!r}: use 'env_steps' or 'minutes'")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    if not (log_dir / "run_config.json").is_file():
+        raise ValueError(f"{log_dir}: not a run folder (no run_config.json)")
     config = json.loads((log_dir / "run_config.json").read_text())
-    per_iteration = config["env"]["num_envs"] * config["train"]["num_steps_per_env"]
+    agent = config.get("agent") or config["train"]  # "train": runs before dexrep-warp 0.2
+    per_iteration = config["env"]["num_envs"] * agent["num_steps_per_env"]
     points: dict[str, dict[int, float]] = {}
     wall: dict[int, float] = {}  # iteration -> seconds of training (segments joined) when it was logged
     starts = []
     trained_s = 0.0  # in the segments before this event file
     # events.out.tfevents.<unix time>.<host>...: in the order they were written
-    for f in sorted(log_dir.glob("events.out.tfevents.*"), key=lambda f: int(f.name.split(".")[3])):
+    files = [f for d in run_segments(log_dir) for f in d.glob("events.out.tfevents.*")]
+    for f in sorted(files, key=lambda f: int(f.name.split(".")[3])):
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
         acc.Reload()
         steps, times = [], {}
-        for label, tag in TAGS.items():
-            if tag in acc.Tags().get("scalars", []):
+        present = acc.Tags().get("scalars", [])
+        for label, tags in TAGS.items():
+            tag = next((t for t in tags if t in present), None)
+            if tag is not None:
                 for e in acc.Scalars(tag):
                     points.setdefault(label, {})[e.step] = e.value
                     steps.append(e.step)
@@ -106,14 +127,18 @@ def main(argv=None):
         help="also print a table at these budgets, comma-separated: millions of env steps, or minutes",
     )
     args = ap.parse_args(argv)
-    if args.max_x is not None and args.max_x <= 0:
-        raise SystemExit(f"--max_x {args.max_x:g}: give a positive number of env steps or minutes")
+    if args.max_x is not None and not args.max_x > 0:
+        print(f"plot_curves.py: --max_x {args.max_x:g}: give a positive number of env steps or minutes",
+              file=sys.stderr)  # fmt: skip
+        sys.exit(2)
     try:
         budgets = [float(b) for b in args.at.split(",")] if args.at else []
         if not all(b > 0 for b in budgets):  # also nan
             raise ValueError
     except ValueError:
-        raise SystemExit(f"--at {args.at!r}: give comma-separated positive numbers, e.g. --at 50,100") from None
+        print(f"plot_curves.py: --at {args.at!r}: give comma-separated positive numbers, e.g. --at 50,100",
+              file=sys.stderr)  # fmt: skip
+        sys.exit(2)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -122,10 +147,14 @@ def main(argv=None):
     fig, axes = plt.subplots(2, (len(TAGS) + 1) // 2, figsize=(18, 8))
     axes = axes.ravel()
     dirs = [Path(d).resolve() for d in args.log_dirs]
+    missing = [str(d) for d in dirs if not (d / "run_config.json").is_file()]
+    if missing:
+        print(f"plot_curves.py: {', '.join(missing)}: not a run folder (no run_config.json)", file=sys.stderr)
+        sys.exit(2)
     names = [d.name for d in dirs]
     tables = {}
     for d in dirs:
-        # runs of one name from different folders (train/runs/reorient_old_floor/dexrep_seed0, ...) keep the parent
+        # runs of one name from different folders keep the parent
         label_of_run = d.name if names.count(d.name) == 1 else f"{d.parent.name}/{d.name}"
         curves, resumed_at = read_run(d, args.x)
         tables[label_of_run] = curves
@@ -147,7 +176,7 @@ def main(argv=None):
         if ax.lines:
             ax.legend()
         else:  # e.g. the goal-reached rate in runs logged before it was
-            ax.text(0.5, 0.5, f"not in these runs' logs ({TAGS[label]})", ha="center", transform=ax.transAxes)
+            ax.text(0.5, 0.5, f"not in these runs' logs ({TAGS[label][0]})", ha="center", transform=ax.transAxes)
     fig.tight_layout()
     fig.savefig(args.out, dpi=120)
     print(f"wrote {args.out}")

@@ -1,80 +1,64 @@
-"""Train a dexrep-warp task with rsl-rl PPO.
+"""Train a registered dexrep-warp task with rsl-rl.
 
     python train/run.py --task reorient --num_envs 8000                     # DexRep policy on the GPU
     python train/run.py --task reorient --num_envs 8000 --obs base          # the paper's Base policy
     python train/run.py --task reorient --resume logs/reorient/RUN/model_400.pt --minutes 9
-    python train/run.py --task reorient --set scene.solver.nconmax=150 reward.fall_penalty=-50
+    python train/run.py --task reorient --set env.scene.solver.nconmax=200 agent.algorithm.entropy_coef=0.01
 
-Without a GPU it falls back to a small CPU configuration (4 envs, 2 iterations) and says so. Logs go to
---log_dir (TensorBoard curves, checkpoints every save_interval iterations, run_config.json); at the end
-the policy is exported to TorchScript and ONNX with its encoders, and both exports are checked against the
-live policy. --minutes stops cleanly (checkpoint written) after that much wall-clock time, for short jobs.
---video adds rollout GIFs of the training envs every --video_interval env steps (<log_dir>/videos/).
+Every run gets its own folder, logs/<task>/<date>_<time>_<obs>_seed<seed>[_<run_name>]/ (or --log_dir, which must not
+hold another run): TensorBoard curves, checkpoints every save_interval iterations (written atomically),
+run_config.json (written once the env is built) and, at the end, the policy exported to TorchScript and ONNX with its
+encoders, both checked against the live policy. --resume continues a checkpoint in a new folder (its run_config.json
+names the checkpoint); --max_iterations counts the iterations of this run, resumed or not. --minutes stops cleanly
+(checkpoint written) after that much training time. --video adds rollout videos (MP4 and GIF) every --video_interval
+env steps. Without a GPU (and without --device) it runs a small CPU configuration (4 envs, 2 iterations) and says so.
+
+--num_envs, --obs, --seed, --device and --localgeo_mode are the documented short forms of --set env.<field>=...;
+--preset picks the agent preset, and --set agent.<field>=... changes any field of it (dexrep_warp.rl). Bad input is a
+one-line error (exit code 2); DEXREP_TRACEBACK=1 shows the traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import json
+import os
 import sys
 import time
 from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-
-
-def apply_overrides(cfg, assignments: list[str]):
-    """``a.b.c=value`` overrides on nested dataclasses; values are Python literals (or bare strings)."""
-    for item in assignments:
-        if "=" not in item:
-            raise SystemExit(f"--set {item!r}: use key=value, e.g. scene.solver.nconmax=150")
-        key, raw = item.split("=", 1)
-        *path, leaf = key.split(".")
-        node = cfg
-        for p in path:
-            if not hasattr(node, p):
-                raise SystemExit(f"--set {key}: {type(node).__name__} has no field {p!r}")
-            node = getattr(node, p)
-        if not dataclasses.is_dataclass(node) or leaf not in {f.name for f in dataclasses.fields(node)}:
-            fields = [f.name for f in dataclasses.fields(node)] if dataclasses.is_dataclass(node) else []
-            raise SystemExit(f"--set {key}: unknown field {leaf!r}; fields here: {fields}")
-        try:
-            value = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            value = raw
-        setattr(node, leaf, value)
-    return cfg
-
-
-def config_from_dict(cfg, saved: dict, where: str = "run_config.json"):
-    """Fill the dataclass ``cfg`` (nested) from ``dataclasses.asdict`` output saved as JSON (lists -> tuples)."""
-    fields = {f.name for f in dataclasses.fields(cfg)}
-    for key, value in saved.items():
-        if key not in fields:
-            raise SystemExit(f"{where}: unknown field {key!r} for {type(cfg).__name__} (a run of another version?)")
-        current = getattr(cfg, key)
-        if dataclasses.is_dataclass(current):
-            config_from_dict(current, value, where)
-        else:
-            setattr(cfg, key, tuple(value) if isinstance(value, list) else value)
-    return cfg
-
+from dexrep_warp.configs import ConfigError, apply_overrides
+from dexrep_warp.runs import (
+    RUN_CONFIG,
+    RunError,
+    claim_run_dir,
+    new_run_dir,
+    read_checkpoint,
+    read_run_config,
+    runner_class,
+    write_json_atomic,
+)
 
 # a resumed run must feed the network what it was trained on
-RESUME_MUST_MATCH = ("task", "obs", "preset", "env.localgeo_mode", "env.localgeo_encoder", "localgeo_encoder_sha256",
-                     "env.scene.hand", "env.obs_clip", "env.vel_obs_scale", "env.force_obs_scale")  # fmt: skip
+RESUME_MUST_MATCH = ("task", "hand", "obs", "preset", "localgeo_encoder_sha256", "env.localgeo_mode", "env.obs_clip",
+                     "env.dexrep", "agent.actor", "agent.critic")  # fmt: skip
 
 
-def localgeo_digest(env_cfg) -> str | None:
+@dataclasses.dataclass
+class RunCfg:
+    """The one config tree --set walks: ``env.<field>`` (the task's env config) and ``agent.<field>`` (RunnerCfg)."""
+
+    env: object
+    agent: object
+
+
+def localgeo_digest(env_cfg, obs_groups) -> str | None:
     """The digest of the Local-Geo weights the env's observations use (None when they use none)."""
     from dexrep_warp import localgeo as lg
-    from dexrep_warp.tasks.reorient import OBS_PRESETS
 
-    if "localgeo" not in OBS_PRESETS.get(env_cfg.obs, ()):
+    if not any(g.startswith("localgeo") for g in obs_groups):
         return None
     return lg.encoder_digest(env_cfg.localgeo_encoder or lg.SHIPPED_ENCODER)
 
@@ -85,93 +69,152 @@ class _TimeBudgetReached(Exception):
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--task", default="reorient")
+    ap.add_argument("--task", default="reorient", help="a registered task (dexrep_warp.tasks)")
+    ap.add_argument("--hand", default=None, help="the task's hand (default: the task's first)")
     ap.add_argument("--num_envs", type=int, default=None, help="default: the task's (8192)")
-    ap.add_argument("--obs", default="dexrep", help="observation preset: dexrep | base")
-    ap.add_argument("--preset", default="paper", help="PPO preset")
+    ap.add_argument("--obs", default=None, help="observation preset (default: the task's first, dexrep)")
+    ap.add_argument("--preset", default=None, help="agent preset (default: the task's first)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max_iterations", type=int, default=5000)
-    ap.add_argument("--minutes", type=float, default=None, help="stop and checkpoint after this much wall time")
-    ap.add_argument("--resume", default=None, help="checkpoint (model_N.pt) to continue from")
+    ap.add_argument("--max_iterations", type=int, default=5000, help="iterations of this run (also when resumed)")
+    ap.add_argument("--minutes", type=float, default=None, help="stop and checkpoint after this much training time")
+    ap.add_argument("--resume", default=None, help="checkpoint (model_N.pt) to continue, in a new run folder")
     ap.add_argument("--device", default=None, help="cuda:0 (default when available) or cpu")
-    ap.add_argument("--log_dir", default=None, help="default: logs/<task>/<obs>_seed<seed>")
+    ap.add_argument("--log_root", default="logs", help="runs go to LOG_ROOT/<task>/<date>_<time>_<name>/")
+    ap.add_argument("--run_name", default=None, help="appended to the run folder's name")
+    ap.add_argument("--log_dir", default=None, help="this folder instead (it must not hold another run)")
     ap.add_argument("--localgeo_mode", default=None, help="cached | per_step")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env config overrides")
-    ap.add_argument("--video", action="store_true", help="rollout GIFs of the training envs in <log_dir>/videos/")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env.<field>=... / agent.<field>=...")
+    ap.add_argument("--video", action="store_true", help="rollout videos of the training envs in <run>/videos/")
     ap.add_argument("--video_interval", type=int, default=2000, help="env steps between video starts")
     ap.add_argument("--video_length", type=int, default=300, help="env steps per video")
     ap.add_argument("--video_envs", type=int, default=1, help="envs per video, tiled")
     return ap.parse_args(argv)
 
 
+def fail(message: str) -> None:
+    print(f"run.py: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
 def main(argv=None):
     args = parse_args(argv)
+    try:
+        return train(args)
+    except (ConfigError, RunError, ValueError) as e:
+        if os.environ.get("DEXREP_TRACEBACK"):
+            raise
+        fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+
+
+def check_args(args, spec) -> None:
+    """Every flag checked before anything is built (the env takes minutes)."""
+    if args.hand is not None and args.hand not in spec.hands:
+        raise ValueError(f"--hand {args.hand}: task {spec.name!r} has {list(spec.hands)}")
+    if args.obs is not None and args.obs not in spec.obs_presets:
+        raise ValueError(f"--obs {args.obs}: task {spec.name!r} has {list(spec.obs_presets)}")
+    if args.preset is not None and args.preset not in spec.presets:
+        raise ValueError(f"--preset {args.preset}: task {spec.name!r} has {list(spec.presets)}")
+    if args.num_envs is not None and args.num_envs < 1:
+        raise ValueError(f"--num_envs {args.num_envs}: give at least 1 env")
+    if args.max_iterations < 1:
+        raise ValueError(f"--max_iterations {args.max_iterations}: give at least 1 iteration")
+    if args.minutes is not None and not args.minutes > 0:
+        raise ValueError(f"--minutes {args.minutes}: give a positive number of minutes")
+    if args.device is not None:
+        if args.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"--device {args.device}: torch finds no CUDA device here; use --device cpu")
+        if args.device.startswith("cuda") and ":" in args.device:
+            index = args.device.split(":", 1)[1]
+            if not index.isdigit() or int(index) >= torch.cuda.device_count():
+                raise ValueError(f"--device {args.device}: {torch.cuda.device_count()} CUDA device(s) here")
+        elif args.device not in ("cpu", "cuda"):
+            raise ValueError(f"--device {args.device}: use cpu or cuda:N")
     if args.video and not (args.video_envs >= 1 and 1 <= args.video_length <= args.video_interval):
-        raise SystemExit(f"--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval, got "
+        raise ValueError(f"--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval, got "
                          f"{args.video_envs}, {args.video_length}, {args.video_interval}")  # fmt: skip
+    for item in args.set:
+        if not item.startswith(("env.", "agent.")):
+            raise ValueError(f"--set {item}: keys start with env. or agent. (e.g. env.scene.solver.nconmax=200)")
+
+
+def build_config(args, spec):
+    """(RunCfg, obs, preset) from the flags: the task's defaults, the short flags, then --set (env before agent, since
+    the agent's observation groups follow the env's preset)."""
+    env_cfg = spec.env_cfg(hand=args.hand or spec.hands[0])
+    obs = args.obs or next(iter(spec.obs_presets))
+    preset = args.preset or spec.presets[0]
+    env_cfg.device, env_cfg.seed, env_cfg.obs = args.device, args.seed, obs
+    if args.num_envs is not None:
+        env_cfg.num_envs = args.num_envs
+    if args.localgeo_mode is not None:
+        env_cfg.localgeo_mode = args.localgeo_mode
+    cfg = RunCfg(env=env_cfg, agent=None)
+    apply_overrides(cfg, [a for a in args.set if a.startswith("env.")])
+    if cfg.env.obs not in spec.obs_presets:
+        raise ValueError(f"env.obs={cfg.env.obs!r}: task {spec.name!r} has {list(spec.obs_presets)}")
+    cfg.agent = spec.agent(preset, cfg.env)
+    apply_overrides(cfg, [a for a in args.set if a.startswith("agent.")])
+    return cfg, cfg.env.obs, preset
+
+
+def train(args):
+    from dexrep_warp.assets import manifest as mf
     from dexrep_warp.tasks import get_task
 
-    task = get_task(args.task)
+    spec = get_task(args.task)
+    check_args(args, spec)
     if args.device is None:
         args.device = "cuda:0" if torch.cuda.is_available() else "cpu"
         if args.device == "cpu":
-            print("run.py: no GPU found -- running a small CPU configuration (4 envs, 4 objects, 2 iterations) "
-                  "instead; pass --device cpu --num_envs N to choose yourself")  # fmt: skip
-            args.num_envs = 4
+            print("run.py: no GPU found -- running a small CPU configuration (4 envs, 2 iterations) instead; pass "
+                  "--device cpu --num_envs N --max_iterations M to choose yourself")  # fmt: skip
+            args.num_envs = 4 if args.num_envs is None else args.num_envs
             args.max_iterations = min(args.max_iterations, 2)
-    env_cfg = task.env_cfg()
-    env_cfg.device, env_cfg.seed, env_cfg.obs = args.device, args.seed, args.obs
-    if args.num_envs:
-        env_cfg.num_envs = args.num_envs
-    if args.localgeo_mode:
-        env_cfg.localgeo_mode = args.localgeo_mode
-    apply_overrides(env_cfg, args.set)
-    if getattr(env_cfg, "objects", "") is None:  # every env count runs: fewer envs than objects take the first ones
-        from dexrep_warp.assets import manifest as mf
-
-        split = mf.split_objects(args.task, env_cfg.split)
+    cfg, obs, preset = build_config(args, spec)
+    env_cfg = cfg.env
+    if env_cfg.objects is None:  # every env count runs: fewer envs than objects take the first ones
+        split = mf.split_objects(spec.env.split_task, env_cfg.split)
         if env_cfg.num_envs < len(split):
             env_cfg.objects = tuple(split[: env_cfg.num_envs])
             print(f"run.py: {env_cfg.num_envs} envs hold {env_cfg.num_envs} of the {len(split)} {env_cfg.split}-split "
-                  f"objects ({', '.join(env_cfg.objects)}); pass --set objects=(...) to choose")  # fmt: skip
-    train_cfg = task.agent(args.preset, args.obs)
-    train_cfg["seed"] = args.seed
-    log_dir = Path(args.log_dir or REPO / "logs" / args.task / f"{args.obs}_seed{args.seed}")
-    run_config = {"task": args.task, "obs": args.obs, "preset": args.preset, "env": dataclasses.asdict(env_cfg),
-                  "localgeo_encoder_sha256": localgeo_digest(env_cfg), "train": train_cfg}  # fmt: skip
+                  f"objects ({', '.join(env_cfg.objects)}); pass --set env.objects=(...) to choose")  # fmt: skip
+    groups = spec.obs_presets[obs]
+    run_config = {"task": args.task, "hand": args.hand or spec.hands[0], "obs": obs, "preset": preset,
+                  "seed": args.seed, "env": dataclasses.asdict(env_cfg), "agent": dataclasses.asdict(cfg.agent),
+                  "localgeo_encoder_sha256": localgeo_digest(env_cfg, groups), "resumed_from": None}  # fmt: skip
+    saved = None
     if args.resume:
+        saved = read_checkpoint(args.resume, "--resume")
         check_resume(args.resume, run_config)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    (log_dir / "run_config.json").write_text(json.dumps(run_config, indent=1, default=str))
+        run_config["resumed_from"] = {"checkpoint": str(Path(args.resume).resolve()), "iteration": saved.get("iter")}
+    name = f"{obs}_seed{args.seed}" + (f"_{args.run_name}" if args.run_name else "")
+    log_dir = claim_run_dir(Path(args.log_dir)) if args.log_dir else new_run_dir(Path(args.log_root), args.task, name)
+    print(f"run.py: run folder {log_dir}")
 
     torch.manual_seed(args.seed)
-    env = task.env(env_cfg)
+    env = spec.env(env_cfg)
+    write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now: a run that fails to build leaves no config
     # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script; only after the env is built, so
     # that its cached Local-Geo table is the full-fp32 one eval.py builds
     if args.device.startswith("cuda"):
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True
-    from rsl_rl.runners import OnPolicyRunner
-
-    runner = OnPolicyRunner(env, train_cfg, log_dir=str(log_dir), device=args.device)
-    if args.resume:
-        saved = torch.load(args.resume, map_location="cpu", weights_only=False)
-        with_optimizer = "optimizer_state_dict" in saved  # train/slim_checkpoint.py copies leave it out
+    train_cfg = cfg.agent.to_rsl_rl(seed=args.seed)
+    runner = runner_class(cfg.agent.class_name)(env, train_cfg, log_dir=str(log_dir), device=args.device)
+    if saved is not None:
+        with_optimizer = "optimizer_state_dict" in saved  # slim copies (train/slim_checkpoint.py) leave it out
         load_cfg = {"actor": True, "critic": True, "optimizer": with_optimizer, "iteration": True}
         runner.load(args.resume, load_cfg=load_cfg, map_location=args.device)
         note = "" if with_optimizer else "; no optimizer state in it: Adam starts afresh"
-        print(f"resumed from {args.resume} (iteration {runner.current_learning_iteration}){note}")
+        print(f"run.py: resumed from {args.resume} (iteration {runner.current_learning_iteration}){note}")
     video = None
     if args.video:
         video = TrainingVideo(runner, env, log_dir / "videos", args.video_interval, args.video_length, args.video_envs)
-    progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes)
+    progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes, spec.metrics)
     runner.iteration_callbacks.append(progress)
-    remaining = args.max_iterations
-    if runner.current_learning_iteration is not None:
-        remaining = max(0, args.max_iterations - runner.current_learning_iteration - 1)
     try:
         # random episode lengths also on resume: the env is new, its episodes would otherwise end in lockstep
-        runner.learn(num_learning_iterations=remaining, init_at_random_ep_len=True)
+        runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=True)
     except _TimeBudgetReached:
         it = runner.current_learning_iteration
         runner.save(str(log_dir / f"model_{it}.pt"))
@@ -183,34 +226,37 @@ def main(argv=None):
 
 
 def check_resume(path: str, run_config: dict) -> None:
-    if not Path(path).is_file():
-        raise SystemExit(f"--resume {path}: no such checkpoint")
-    saved = Path(path).parent / "run_config.json"
-    if not saved.is_file():
-        raise SystemExit(f"--resume {path}: no run_config.json beside it; cannot check what it was trained with")
-    old = json.loads(saved.read_text())
+    old = read_run_config(path, "--resume")
 
     def get(cfg, key):
         for part in key.split("."):
             cfg = cfg.get(part) if isinstance(cfg, dict) else None
-        return tuple(cfg) if isinstance(cfg, list) else cfg
+        return cfg
 
     for key in RESUME_MUST_MATCH:
         was, now = get(old, key), get(run_config, key)
-        if was != now:
-            flag = f"--{key}" if "." not in key else f"--set {key.removeprefix('env.')}=..."
-            if key == "localgeo_encoder_sha256":  # same path, other contents
-                flag = "--set localgeo_encoder=<the weights it was trained with>"
-            raise SystemExit(f"--resume {path}: the checkpoint was trained with {key}={was!r}, this run has "
-                             f"{key}={now!r}; pass {flag} to match or start a new run")  # fmt: skip
+        if _plain(was) != _plain(now):
+            flag = {"task": "--task", "hand": "--hand", "obs": "--obs", "preset": "--preset",
+                    "localgeo_encoder_sha256": "--set env.localgeo_encoder=<the weights it was trained with>"}.get(
+                        key, f"--set {key}=...")  # fmt: skip
+            shown = lambda v: repr(v) if len(repr(v)) < 80 else repr(v)[:77] + "..."  # noqa: E731
+            raise RunError(f"--resume {path}: trained with {key}={shown(was)}, this run has {key}={shown(now)}; pass "
+                           f"{flag} to match, or start a new run")  # fmt: skip
+
+
+def _plain(v):
+    """JSON-comparable: tuples as lists."""
+    import json
+
+    return json.loads(json.dumps(v, default=str))
 
 
 class ProgressLine:
-    """One line per iteration: iteration, env-steps/s, mean step reward, success (the goal-reached rate, as the
-    authors' code counts it) and goals per episode; stops at --minutes."""
+    """One line per iteration: iteration, env-steps/s, mean step reward, the task's headline metrics; stops at
+    --minutes."""
 
-    def __init__(self, env, steps_per_env: int, minutes: float | None):
-        self.env, self.steps, self.minutes = env, steps_per_env, minutes
+    def __init__(self, env, steps_per_env: int, minutes: float | None, metrics: tuple[str, ...]):
+        self.env, self.steps, self.minutes, self.metrics = env, steps_per_env, minutes, metrics[:2]
         self.t0 = self.t_last = time.time()
 
     def __call__(self, runner, it, loss_dict, stats_dict):
@@ -218,19 +264,18 @@ class ProgressLine:
         rate = self.env.num_envs * self.steps / max(now - self.t_last, 1e-9)
         self.t_last = now
         log = getattr(self.env, "last_log", {})
+        cells = " | ".join(f"{m} {float(log.get(m, float('nan'))):6.3f}" for m in self.metrics)
         rew = float(getattr(self.env, "last_reward_mean", float("nan")))
-        succ = float(log.get("goal_reached_rate", float("nan")))
-        goals = float(log.get("successes_per_episode", float("nan")))
-        print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | success {succ:5.3f} | "
-              f"goals/episode {goals:5.3f} | {(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
+        print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | {cells} | "
+              f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
         if self.minutes is not None and now - self.t0 > 60 * self.minutes:
             raise _TimeBudgetReached
 
 
 class TrainingVideo:
     """--video: every --video_interval env steps (from the run's first step), the next --video_length steps of the
-    training rollouts (the stochastic policy, as it learns) as <log_dir>/videos/iteration_N.gif, N the PPO iteration
-    it starts in. It renders on the host, so the env-steps/s of the iterations it records drop."""
+    training rollouts (the stochastic policy, as it learns) as <run>/videos/iteration_N.mp4 (and .gif), N the PPO
+    iteration it starts in. It renders on the host, so the env-steps/s of the iterations it records drop."""
 
     def __init__(self, runner, env, out: Path, interval: int, length: int, worlds: int):
         self.runner, self.env, self.out = runner, env, out
@@ -260,15 +305,14 @@ class TrainingVideo:
         if self.recorder is None:
             return
         self.out.mkdir(parents=True, exist_ok=True)
-        path = self.out / f"iteration_{self.iteration}.gif"
-        frames = self.recorder.save(path)
+        paths = self.recorder.save(self.out / f"iteration_{self.iteration}")
         self.recorder.close()
         self.recorder = None
-        print(f"run.py: wrote {path} ({frames} frames)")
+        print(f"run.py: wrote {', '.join(str(p) for p in paths)}")
 
 
 def export_and_check(runner, env, log_dir: Path) -> None:
-    """TorchScript + ONNX exports (with the encoders); the TorchScript output must match the live policy."""
+    """TorchScript + ONNX exports (with the encoders); both must match the live policy."""
     out = log_dir / "exported"
     runner.export_policy_to_jit(str(out))
     policy = runner.alg.get_policy()
@@ -292,7 +336,7 @@ def export_and_check(runner, env, log_dir: Path) -> None:
         onnx_note = f"(ONNX export skipped: {type(e).__name__}: {str(e).splitlines()[0][:120]})"
     else:
         onnx_note = f"and {out / 'policy.onnx'}{check_onnx(out / 'policy.onnx', x.cpu(), live)}"
-    print(f"exported {out / 'policy.pt'} (max |jit - live| = {err:.1e}) {onnx_note}")
+    print(f"run.py: exported {out / 'policy.pt'} (max |jit - live| = {err:.1e}) {onnx_note}")
 
 
 def check_onnx(path: Path, x: torch.Tensor, live: torch.Tensor, rows: int = 8) -> str:

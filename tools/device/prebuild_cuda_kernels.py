@@ -1,6 +1,6 @@
 """Compile, without a GPU, the CUDA binaries of the Warp modules the env and the benchmarks use (sm_90: H100, H200).
 
-    python train/prebuild_cuda_kernels.py --out .device/warp_cache.tar.xz   # only modules the archive lacks
+    python tools/device/prebuild_cuda_kernels.py --out .device/warp_cache.tar.xz   # only modules the archive lacks
 
 A fresh GPU machine otherwise compiles every mujoco_warp, Newton and DexRep module before its first step. This
 runs the reorientation env on Warp's CPU device (every train- and test-split object, resets with object

@@ -1,0 +1,88 @@
+"""rsl-rl 6.1 training configs as dataclasses: the runner, the algorithm and the actor / critic models.
+
+``RunnerCfg.to_rsl_rl()`` is the dict rsl-rl's ``OnPolicyRunner`` takes. Models and algorithms are resolved by rsl-rl
+from ``class_name`` (``"package.module:Class"`` for classes outside rsl-rl), so another algorithm (a DAPG class, say)
+plugs in through the config alone. Presets are instances (``tasks/agents.py``); ``--set agent.<field>=...`` changes any
+field (``dexrep_warp.configs``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass
+class DistributionCfg:
+    class_name: str = "GaussianDistribution"
+    init_std: float = 1.0
+    std_type: str = "scalar"
+
+
+@dataclasses.dataclass
+class ModelCfg:
+    """An actor or critic. The default is the DexRep actor-critic (``dexrep_warp.policy.DexRepModel``): one
+    Linear -> encoder_dim encoder per observation group, normalised as ``encoders`` says, then an MLP."""
+
+    class_name: str = "dexrep_warp.policy:DexRepModel"
+    encoders: dict = dataclasses.field(default_factory=dict)  # group -> {"norm": "none"|"layer"|"l2", "standardize"}
+    encoder_dim: int = 128
+    hidden_dims: tuple[int, ...] = (512, 512, 256, 128)
+    activation: str = "elu"
+    obs_normalization: bool = True
+    distribution: DistributionCfg | None = None  # the actor's; None for a critic
+
+    def to_rsl_rl(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["hidden_dims"] = list(self.hidden_dims)
+        dist = d.pop("distribution")
+        if dist is not None:
+            d["distribution_cfg"] = dist
+        return d
+
+
+@dataclasses.dataclass
+class AlgorithmCfg:
+    class_name: str = "PPO"
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.005
+    learning_rate: float = 5e-4
+    max_grad_norm: float = 1.0
+    use_clipped_value_loss: bool = True
+    schedule: str = "adaptive"
+    desired_kl: float = 0.016
+    extra: dict = dataclasses.field(default_factory=dict)  # more keyword arguments of the algorithm class
+
+    def to_rsl_rl(self) -> dict:
+        d = dataclasses.asdict(self)
+        return d | d.pop("extra")
+
+
+@dataclasses.dataclass
+class RunnerCfg:
+    class_name: str = "OnPolicyRunner"  # rsl-rl's runner (dexrep_warp.runs.runner_class adds atomic saves)
+    num_steps_per_env: int = 16
+    save_interval: int = 50
+    obs_groups: dict = dataclasses.field(default_factory=dict)  # {"actor": [groups], "critic": [groups]}
+    actor: ModelCfg = dataclasses.field(default_factory=lambda: ModelCfg(distribution=DistributionCfg()))
+    critic: ModelCfg = dataclasses.field(default_factory=ModelCfg)
+    algorithm: AlgorithmCfg = dataclasses.field(default_factory=AlgorithmCfg)
+    logger: str = "tensorboard"
+    check_for_nan: bool = True
+
+    def to_rsl_rl(self, seed: int) -> dict:
+        return {
+            "num_steps_per_env": self.num_steps_per_env,
+            "save_interval": self.save_interval,
+            "obs_groups": {k: list(v) for k, v in self.obs_groups.items()},
+            "actor": self.actor.to_rsl_rl(),
+            "critic": self.critic.to_rsl_rl(),
+            "algorithm": self.algorithm.to_rsl_rl(),
+            "logger": self.logger,
+            "check_for_nan": self.check_for_nan,
+            "seed": seed,
+        }
