@@ -177,7 +177,7 @@ class ObjectClouds:
 def sample_surface(mesh, num_points: int = 2048, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Uniform area-weighted samples on a trimesh mesh, with normals interpolated from vertex normals.
 
-    This is how the authors built their clouds (REFERENCE.md section 1); a fixed seed makes it repeatable.
+    This is how the authors built their clouds (docs/paper_fidelity.md); a fixed seed makes it repeatable.
     """
     if len(mesh.faces) == 0:
         raise ValueError("sample_surface: the mesh has no faces")

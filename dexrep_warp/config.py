@@ -13,7 +13,7 @@ NEAREST_SEARCHES = ("auto", "scan", "chunks", "chunks_block", "hashgrid")
 
 @dataclass(frozen=True)
 class DexRepConfig:
-    """Feature parameters (REFERENCE.md section 1).
+    """Feature parameters (docs/paper_fidelity.md).
 
     sigma_max: Surface range in metres: distances are clipped here. A keypoint with no cloud point within
         sigma_max gets distance sigma_max, a zero normal and no Local-Geo row (zeros).

@@ -1,6 +1,6 @@
 """Local-Geo: the PointNet encoder whose per-point features (after the feature transform) DexRep gathers.
 
-Architecture as in the paper and the authors' code (REFERENCE.md section 1): an input T-Net (3 -> 64 -> 128
+Architecture as in the paper and the authors' code (docs/paper_fidelity.md): an input T-Net (3 -> 64 -> 128
 -> 1024, FC 512 -> 256 -> 9), a shared 3 -> 64 conv with BatchNorm and ReLU, a 64 x 64 feature T-Net, then
 the global branch (64 -> 128 -> 1024, max-pool). Pre-training adds a reconstruction head and a class head,
 trained with 2 CE + 0.1 Chamfer + 100 EMD. The encoder input is the cloud centred at its centroid and

@@ -1,8 +1,8 @@
 """The DexRep actor-critic for rsl-rl: one encoder per observation group, then an ELU MLP.
 
-REFERENCE.md section 1: every group goes through its own Linear -> 128; the DexRep groups are normalised
-after it (the paper: LayerNorm; the authors' code: L2-normalise), the Local-Geo group is standardised before
-it. The encoded groups are concatenated and fed to the MLP [512, 512, 128].
+As the paper and the authors' code (docs/paper_fidelity.md): every group goes through its own Linear -> 128; the
+DexRep groups are normalised after it (the paper: LayerNorm; the authors' code: L2-normalise), the Local-Geo group is
+standardised before it. The encoded groups are concatenated and fed to the MLP (the presets' hidden_dims).
 
 The authors standardise Local-Geo with a BatchNorm1d. Here it is a per-feature running mean / std
 (rsl-rl's ``EmpiricalNormalization``, updated once per iteration from the rollout, as rsl-rl updates its

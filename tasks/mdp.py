@@ -22,7 +22,7 @@ def reorient_reward(
     fall_distance: float,
     fall_penalty: float,
 ) -> dict[str, torch.Tensor]:
-    """REFERENCE.md section 1: -10 d + 1/(|theta| + 0.1) - 2e-4 sum a^2 + 250 [theta <= 0.1] (+ fall penalty).
+    """docs/paper_fidelity.md: -10 d + 1/(|theta| + 0.1) - 2e-4 sum a^2 + 250 [theta <= 0.1] (+ fall penalty).
 
     d is the object's distance from the goal position, theta its rotation distance to the goal. Returns the
     reward and its terms (for logging), theta, d, and the success and fall masks.

@@ -3,7 +3,7 @@
     python train/pretrain_localgeo.py --out runs/localgeo --minutes 9          # continues where it stopped
     python train/pretrain_localgeo.py --out /tmp/lg --steps 3 --num_points 64  # smoke test (CPU)
 
-ShapeNet is not obtainable here, so the shapes are (REFERENCE.md section 1): procedural families made with
+ShapeNet is not obtainable here, so the shapes are (docs/paper_fidelity.md): procedural families made with
 trimesh (the classes), pybullet's random shapes when pybullet is installed, and the *train* splits of the
 shipped object sets; no test-split object is ever used. Clouds are randomly rotated, because the encoder
 sees world-frame clouds at run time; each shape's surface is sampled once (a bank of --bank_points points)

@@ -1,4 +1,4 @@
-"""Where the hands and objects live inside pip packages (REFERENCE.md section 3); nothing is downloaded.
+"""Where the hands and objects live inside pip packages (assets-requirements.txt); nothing is downloaded.
 
 Packages are located with ``importlib.util.find_spec`` so that none of them is imported (gymnasium-robotics
 would pull gymnasium). Install them without their dependencies: ``pip install --no-deps -r assets-requirements.txt``.

@@ -46,7 +46,7 @@ class HandCfg:
     dexrep: DexRep keypoints and occupancy anchor; its ``config`` is a default that each task replaces.
     num_actions: the actuators, in the model's (MuJoCo's) order: one absolute position target each, scaled from
         [-1, 1] to the actuator's control range. Checked when a scene is built.
-    notes: how the keypoints and gains were chosen (docs/hands.md has the long form).
+    notes: what the model is (docs/paper_fidelity.md says how the keypoints and gains were chosen).
     """
 
     name: str
