@@ -293,11 +293,17 @@ class HandObjectScene:
         for name in self.object_names:
             world = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(world)
-            for m, (_, b, _, _) in zip(cfg.hands, hand_builders):
+            for k, (m, (_, b, _, _)) in enumerate(zip(cfg.hands, hand_builders)):
                 _move_floor(b, self.floor_z - m.pos[2])
                 identity = m.pos == (0.0, 0.0, 0.0) and tuple(m.rot) == (0.0, 0.0, 0.0, 1.0)
                 xform = None if identity else wp.transform(wp.vec3(*m.pos), wp.quat(*m.rot))
+                first = world.shape_count
                 world.add_builder(b, xform=xform, label_prefix=m.prefix or None)
+                if len(cfg.hands) > 1:  # each hand in its own group: it meets the object, table and floor, not the
+                    # other hands (MuJoCo's 32 contype bits cannot hold two hands' own exclusions and each other)
+                    for i in range(first, world.shape_count):
+                        if world.shape_collision_group[i] > 0:
+                            world.shape_collision_group[i] = 2 + k
             if cfg.table is not None:
                 t = cfg.table
                 hx, hy, hz = t.half_extents
@@ -311,6 +317,11 @@ class HandObjectScene:
 
                 scale = cfg.object_radius / read_bounding_radius(usd)
             _scale_body(world, world.body_count - 1, scale, cfg.object_friction)
+            if len(cfg.hands) > 1:  # negative groups meet every other group: the object (-1) and the static world (-2)
+                for i in range(world.shape_count):
+                    body = world.shape_body[i]
+                    if world.shape_collision_group[i] > 0 and (body == -1 or body == world.body_count - 1):
+                        world.shape_collision_group[i] = -2 if body == -1 else -1
             self.object_scales.append(scale)
             templates.append(world)
         self.bodies_per_world = templates[0].body_count
