@@ -48,7 +48,7 @@ collect)
   deadline=$((SECONDS + wait_s))
   while [ $SECONDS -lt "$deadline" ]; do
     running=0
-    for run in "$arms"/*/; do [ -f "$run/train.log" ] && [ ! -f "$run/exit_code" ] && running=1; done
+    for run in "$arms"/*/; do [ -d "$run" ] && [ ! -f "$run/exit_code" ] && running=1; done  # train.log may lag
     [ $running = 0 ] && break
     sleep 5
   done
@@ -56,6 +56,7 @@ collect)
   files=()
   for run in "$arms"/*/; do
     name=$(basename "$run")
+    [ -f "$run/train.log" ] || { echo "== $name: no train.log yet"; continue; }
     state="running"; [ -f "$run/exit_code" ] && state="ended, exit code $(cat "$run/exit_code")"
     # run.py's progress lines and errors, without rsl-rl's per-iteration block and Warp's module lines
     grep -v -E '^ *$|^#+$|^-+$|Learning iteration|^ +[A-Za-z][A-Za-z /_.-]*: |^Module |^Warp |Warning|warn\(|torchvision' \
