@@ -83,3 +83,29 @@ def test_bench_env_runs_every_stage(tmp_path):
     assert all(parts[p] > 0 for p in bench_env.ENV_STEP_PARTS)
     assert sum(parts[p] for p in bench_env.ENV_STEP_PARTS) <= parts["total"] * 1.01
     assert "step.scene.simulate" in (tmp_path / "profile_env_4.txt").read_text()
+
+
+def test_bad_input_is_a_one_line_error_before_anything_runs(tmp_path, capsys):
+    import pretrain_localgeo
+
+    table = [
+        (bench_dexrep.main, ["--num_envs", "-5"], "--num_envs -5: give a number >= 1"),
+        (bench_dexrep.main, ["--reps", "0"], "--reps 0: give a number >= 1"),
+        (bench_dexrep.main, ["--cell_sizes", "0.01,-1"], "--cell_sizes '0.01,-1': give comma-separated positive"),
+        (bench_dexrep.main, ["--scan_splits", "8,x"], "--scan_splits '8,x': give comma-separated positive whole"),
+        (bench_dexrep.main, ["--device", "tpu"], "--device tpu: use cpu or cuda:N"),
+        (bench_env.main, ["--num_envs", "0"], "--num_envs '0': give comma-separated positive whole numbers"),
+        (bench_env.main, ["--encoder", str(tmp_path / "none.pt")], "no such file"),
+        (bench_env.main, ["--settle_steps", "-1"], "--settle_steps -1: give a number >= 0"),
+        (bench_localgeo.main, ["--chunks", "0"], "--chunks '0': give comma-separated positive whole numbers"),
+        (pretrain_localgeo.main, ["--out", str(tmp_path), "--minutes", "0"], "--minutes 0.0: give a positive number"),
+        (pretrain_localgeo.main, ["--out", str(tmp_path), "--batch", "0"], "--batch 0: give a number >= 1"),
+        (pretrain_localgeo.main, ["--out", str(tmp_path), "--assets", str(tmp_path)], "no manifest.json there"),
+        (pretrain_localgeo.main, ["--out", str(tmp_path), "--num_points", "4096"], "exceeds --bank_points 2048"),
+    ]
+    for fn, argv, match in table:
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_info:
+            fn(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert exit_info.value.code == 2 and len(err) == 1 and match in err[0], (argv, err)

@@ -346,3 +346,14 @@ def test_eval_and_curves(trained, tmp_path, capsys):
     minutes, _ = plot_curves.read_run(log_dir, "minutes")
     xs = minutes["mean rotation distance to goal (rad)"][0]
     assert xs[0] == 0.0 and xs[1] > 0.0
+
+
+def test_a_checkpoint_of_another_network_is_a_one_line_error(trained, tmp_path, capsys):
+    log_dir, _, _ = trained
+    cfg = json.loads((log_dir / "run_config.json").read_text())
+    cfg["agent"]["actor"]["hidden_dims"] = [64, 32]  # run_config.json describes another actor than the checkpoint's
+    (tmp_path / "run_config.json").write_text(json.dumps(cfg))
+    (tmp_path / "model_1.pt").write_bytes((log_dir / "model_1.pt").read_bytes())
+    one_line_error(capsys, eval_script.main, ["--checkpoint", str(tmp_path / "model_1.pt"), "--device", "cpu",
+                                              "--splits", "test", "--episodes_per_object", "1", "--out",
+                                              str(tmp_path / "eval")], "does not fit the policy")  # fmt: skip

@@ -17,7 +17,6 @@ import dataclasses
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -28,6 +27,8 @@ import warp as wp
 from scipy.spatial.transform import Rotation
 
 import dexrep_warp as dw
+from dexrep_warp import cli
+from dexrep_warp.cli import checked_main
 from dexrep_warp.quat import quat_rotate
 
 # the bodies of a Shadow model that DexRep reads (plus the palm), named as in the OpenAI MJCF
@@ -187,6 +188,10 @@ def measured_bandwidth(device) -> float:
 
 
 def main(argv=None):
+    return checked_main("bench_dexrep.py", bench, argv)
+
+
+def bench(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--num_envs", type=int, default=8192)
     ap.add_argument("--num_points", type=int, default=2048)
@@ -201,13 +206,17 @@ def main(argv=None):
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    for flag in ("num_envs", "num_points", "num_objects", "feature_dim", "reps"):
+        cli.at_least(f"--{flag}", getattr(args, flag), 1)
+    cli.number_list("--cell_sizes", args.cell_sizes)
+    cli.number_list("--scan_splits", args.scan_splits, int)
+    cli.number_list("--chunk_splits", args.chunk_splits, int)
+    cli.device("--device", args.device)
 
     wp.config.quiet = True
     wp.init()
     if args.device is None:
         args.device = "cuda:0" if wp.is_cuda_available() and torch.cuda.is_available() else "cpu"
-    if args.device.startswith("cuda") and not (wp.is_cuda_available() and torch.cuda.is_available()):
-        sys.exit(f"bench_dexrep: --device {args.device} asked for, but Warp/torch see no CUDA device; use --device cpu")
     on_gpu = args.device.startswith("cuda")
     if not on_gpu:
         print("bench_dexrep: no GPU -- running a small CPU configuration (64 envs, 3 reps); not the benchmark.")

@@ -37,6 +37,9 @@ from pathlib import Path
 import torch
 import warp as wp
 
+from dexrep_warp import cli
+from dexrep_warp.cli import checked_main
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "train"))
 from bench_dexrep import time_cpu, time_cuda  # noqa: E402
@@ -151,6 +154,10 @@ def breakdown_env_step(env, env_step, path: Path, steps: int = 20) -> dict[str, 
 
 
 def main(argv=None):
+    return checked_main("bench_env.py", bench, argv)
+
+
+def bench(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--num_envs", default="1024,4096,8192")
     ap.add_argument("--reps", type=int, default=50)
@@ -159,6 +166,11 @@ def main(argv=None):
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     args = ap.parse_args(argv)
+    cli.number_list("--num_envs", args.num_envs, int)
+    cli.at_least("--reps", args.reps, 1)
+    cli.at_least("--settle_steps", args.settle_steps, 0)
+    if args.encoder is not None and not Path(args.encoder).is_file():
+        raise ValueError(f"--encoder {args.encoder}: no such file")
     if not ON_GPU:  # a dry run of every stage, so that the GPU call does not find the bugs
         print("bench_env: no GPU -- a small CPU dry run (4 envs, 4 objects, 3 reps); not the benchmark.")
         args.num_envs, args.reps, args.settle_steps = "4", 3, 5

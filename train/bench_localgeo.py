@@ -23,6 +23,8 @@ import torch
 import warp as wp
 
 import dexrep_warp as dw
+from dexrep_warp import cli
+from dexrep_warp.cli import checked_main
 from dexrep_warp.localgeo import LocalGeoFeatures, PointNetEncoder, load_encoder
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -30,6 +32,10 @@ from bench_dexrep import SHADOW_BODIES, make_objects, make_scene, time_cpu, time
 
 
 def main(argv=None):
+    return checked_main("bench_localgeo.py", bench, argv)
+
+
+def bench(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--num_envs", type=int, default=8192)
     ap.add_argument("--num_points", default="512,2048", help="cloud sizes to compare")
@@ -40,6 +46,12 @@ def main(argv=None):
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--commit", default=os.environ.get("GIT_COMMIT", "unknown"))
     args = ap.parse_args(argv)
+    for flag in ("num_envs", "num_objects", "reps"):
+        cli.at_least(f"--{flag}", getattr(args, flag), 1)
+    cli.number_list("--num_points", args.num_points, int)
+    cli.number_list("--chunks", args.chunks, int)
+    if args.encoder is not None and not Path(args.encoder).is_file():
+        raise ValueError(f"--encoder {args.encoder}: no such file")
     wp.config.quiet = True
     wp.init()
     on_gpu = torch.cuda.is_available() and wp.is_cuda_available()

@@ -21,21 +21,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import os
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-from dexrep_warp.configs import ConfigError, apply_overrides, from_dict
+from dexrep_warp import cli
+from dexrep_warp.cli import checked_main
+from dexrep_warp.configs import apply_overrides, from_dict
 from dexrep_warp.rl import RunnerCfg
 from dexrep_warp.runs import RunError, read_checkpoint, read_run_config, runner_class, write_json_atomic
-
-
-def fail(message: str) -> None:
-    print(f"eval.py: {message}", file=sys.stderr)
-    sys.exit(2)
 
 
 def feature_cuts(slices: dict[str, tuple[str, slice]], names: list[str]) -> list[tuple[str, slice]]:
@@ -157,12 +152,7 @@ class _Root:
 
 
 def main(argv=None):
-    try:
-        return evaluate(argv)
-    except (ConfigError, RunError, ValueError) as e:
-        if os.environ.get("DEXREP_TRACEBACK"):
-            raise
-        fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    return checked_main("eval.py", evaluate, argv)
 
 
 def evaluate(argv=None):
@@ -202,9 +192,7 @@ def evaluate(argv=None):
     unknown = [n for n in shuffle if n not in spec.feature_sets]
     if unknown:
         raise ValueError(f"--shuffle {','.join(unknown)}: unknown; use some of {','.join(spec.feature_sets)}")
-    device = args.device or ("cuda:0" if torch.cuda.is_available() else "cpu")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: torch finds no CUDA device here; use --device cpu")
+    device = cli.device("--device", args.device) or ("cuda:0" if torch.cuda.is_available() else "cpu")
     ckpt = Path(args.checkpoint)
     if args.out:
         out = Path(args.out)

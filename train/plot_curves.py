@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+
+from dexrep_warp import cli
+from dexrep_warp.cli import checked_main
 
 # rsl-rl's Training/mean_reward is the mean of per-episode reward sums. The goal-reached rate is the authors' code's
 # success rate, the final-pose one the paper's text's (docs/paper_fidelity.md). Each label: its tag, then the tag
@@ -109,6 +111,10 @@ def table_at(runs: dict[str, dict], budgets: list[float], x: str, window: int = 
 
 
 def main(argv=None):
+    return checked_main("plot_curves.py", plot, argv)
+
+
+def plot(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("log_dirs", nargs="+")
     ap.add_argument("--out", default="curves.png")
@@ -127,18 +133,9 @@ def main(argv=None):
         help="also print a table at these budgets, comma-separated: millions of env steps, or minutes",
     )
     args = ap.parse_args(argv)
-    if args.max_x is not None and not args.max_x > 0:
-        print(f"plot_curves.py: --max_x {args.max_x:g}: give a positive number of env steps or minutes",
-              file=sys.stderr)  # fmt: skip
-        sys.exit(2)
-    try:
-        budgets = [float(b) for b in args.at.split(",")] if args.at else []
-        if not all(b > 0 for b in budgets):  # also nan
-            raise ValueError
-    except ValueError:
-        print(f"plot_curves.py: --at {args.at!r}: give comma-separated positive numbers, e.g. --at 50,100",
-              file=sys.stderr)  # fmt: skip
-        sys.exit(2)
+    if args.max_x is not None and not args.max_x > 0:  # also nan
+        raise ValueError(f"--max_x {args.max_x:g}: give a positive number of env steps or minutes")
+    budgets = cli.number_list("--at", args.at) if args.at else []
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,8 +146,7 @@ def main(argv=None):
     dirs = [Path(d).resolve() for d in args.log_dirs]
     missing = [str(d) for d in dirs if not (d / "run_config.json").is_file()]
     if missing:
-        print(f"plot_curves.py: {', '.join(missing)}: not a run folder (no run_config.json)", file=sys.stderr)
-        sys.exit(2)
+        raise ValueError(f"{', '.join(missing)}: not a run folder (no run_config.json)")
     names = [d.name for d in dirs]
     tables = {}
     for d in dirs:

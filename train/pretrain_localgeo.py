@@ -24,8 +24,9 @@ import numpy as np
 import torch
 import trimesh
 
+from dexrep_warp import cli, quat
 from dexrep_warp import localgeo as lg
-from dexrep_warp import quat
+from dexrep_warp.cli import checked_main
 from dexrep_warp.clouds import sample_surface
 
 FAMILIES = (
@@ -134,6 +135,10 @@ class PointBank:
 
 
 def main(argv=None):
+    return checked_main("pretrain_localgeo.py", pretrain, argv)
+
+
+def pretrain(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, help="folder for checkpoint.pt, encoder.pt, log.jsonl")
     ap.add_argument("--minutes", type=float, default=9.0, help="stop (and checkpoint) after this long")
@@ -147,8 +152,15 @@ def main(argv=None):
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    cli.positive("--minutes", args.minutes)
+    cli.positive("--lr", args.lr)
+    for flag in ("steps", "num_points", "bank_points", "batch", "per_family"):
+        cli.at_least(f"--{flag}", getattr(args, flag), 1)
+    cli.device("--device", args.device)
+    if not (Path(args.assets) / "manifest.json").is_file():
+        raise ValueError(f"--assets {args.assets}: no manifest.json there (the assets_usd/ folder)")
     if args.num_points > args.bank_points:
-        raise SystemExit(f"--num_points {args.num_points} exceeds --bank_points {args.bank_points}")
+        raise ValueError(f"--num_points {args.num_points} exceeds --bank_points {args.bank_points}")
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

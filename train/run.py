@@ -15,21 +15,22 @@ env steps. Without a GPU (and without --device) it runs a small CPU configuratio
 
 --num_envs, --obs, --seed, --device and --localgeo_mode are the documented short forms of --set env.<field>=...;
 --preset picks the agent preset, and --set agent.<field>=... changes any field of it (dexrep_warp.rl). Bad input is a
-one-line error (exit code 2); DEXREP_TRACEBACK=1 shows the traceback instead.
+one-line error (exit code 2; dexrep_warp/cli.py); DEXREP_TRACEBACK=1 shows the traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import sys
 import time
 from pathlib import Path
 
 import torch
 
-from dexrep_warp.configs import ConfigError, apply_overrides
+from dexrep_warp import cli
+from dexrep_warp.cli import checked_main
+from dexrep_warp.configs import apply_overrides
 from dexrep_warp.runs import (
     RUN_CONFIG,
     RunError,
@@ -91,19 +92,8 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
-def fail(message: str) -> None:
-    print(f"run.py: {message}", file=sys.stderr)
-    sys.exit(2)
-
-
 def main(argv=None):
-    args = parse_args(argv)
-    try:
-        return train(args)
-    except (ConfigError, RunError, ValueError) as e:
-        if os.environ.get("DEXREP_TRACEBACK"):
-            raise
-        fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    return checked_main("run.py", lambda a: train(parse_args(a)), argv)
 
 
 def check_args(args, spec) -> None:
@@ -120,15 +110,7 @@ def check_args(args, spec) -> None:
         raise ValueError(f"--max_iterations {args.max_iterations}: give at least 1 iteration")
     if args.minutes is not None and not args.minutes > 0:
         raise ValueError(f"--minutes {args.minutes}: give a positive number of minutes")
-    if args.device is not None:
-        if args.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ValueError(f"--device {args.device}: torch finds no CUDA device here; use --device cpu")
-        if args.device.startswith("cuda") and ":" in args.device:
-            index = args.device.split(":", 1)[1]
-            if not index.isdigit() or int(index) >= torch.cuda.device_count():
-                raise ValueError(f"--device {args.device}: {torch.cuda.device_count()} CUDA device(s) here")
-        elif args.device not in ("cpu", "cuda"):
-            raise ValueError(f"--device {args.device}: use cpu or cuda:N")
+    cli.device("--device", args.device)
     if args.video and not (args.video_envs >= 1 and 1 <= args.video_length <= args.video_interval):
         raise ValueError(f"--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval, got "
                          f"{args.video_envs}, {args.video_length}, {args.video_interval}")  # fmt: skip

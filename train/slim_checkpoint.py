@@ -17,26 +17,26 @@ from pathlib import Path
 
 import torch
 
+from dexrep_warp.cli import checked_main
 from dexrep_warp.runs import RUN_CONFIG, RunError, read_checkpoint, read_run_config
 
 
 def main(argv=None):
+    return checked_main("slim_checkpoint.py", slim, argv)
+
+
+def slim(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 2:
-        print("usage: python train/slim_checkpoint.py SRC/model_N.pt DST_DIR", file=sys.stderr)
-        sys.exit(2)
+        raise ValueError("usage: python train/slim_checkpoint.py SRC/model_N.pt DST_DIR")
     src, dst = Path(argv[0]), Path(argv[1])
-    try:
-        saved = read_checkpoint(src, "slim_checkpoint.py")
-        read_run_config(src, "slim_checkpoint.py")
-        theirs = dst / RUN_CONFIG
-        if theirs.is_file() and theirs.read_bytes() != (src.parent / RUN_CONFIG).read_bytes():
-            raise RunError(f"slim_checkpoint.py {dst}: holds another run ({RUN_CONFIG} differs); pick a new folder")
-        if dst.exists() and not dst.is_dir():
-            raise RunError(f"slim_checkpoint.py {dst}: is a file; give a folder")
-    except RunError as e:
-        print(f"slim_checkpoint.py: {str(e).removeprefix('slim_checkpoint.py ')}", file=sys.stderr)
-        sys.exit(2)
+    saved = read_checkpoint(src, "SRC")
+    read_run_config(src, "SRC")
+    theirs = dst / RUN_CONFIG
+    if theirs.is_file() and theirs.read_bytes() != (src.parent / RUN_CONFIG).read_bytes():
+        raise RunError(f"DST {dst}: holds another run ({RUN_CONFIG} differs); pick a new folder")
+    if dst.exists() and not dst.is_dir():
+        raise RunError(f"DST {dst}: is a file; give a folder")
     dst.mkdir(parents=True, exist_ok=True)
     tmp = dst / f"{src.name}.tmp"
     torch.save({k: v for k, v in saved.items() if "optimizer" not in k}, tmp)
