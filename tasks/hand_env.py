@@ -199,9 +199,9 @@ class HandEnv:
         self.actions.copy_(torch.where(mask[:, None], self._actions_of(hand_q), self.actions))
         self.episode_length_buf.copy_(torch.where(mask, 0, self.episode_length_buf))
 
-    def _reset_hands(self, mask: torch.Tensor, noise: float) -> torch.Tensor:
-        """Every hand of the masked envs at its default pose plus ``noise`` x a uniform draw over each joint's range
-        (clamped to the limits), at rest, its targets at that pose. Returns the hands' new coordinates (E, C)."""
+    def _reset_hands(self, noise: float) -> torch.Tensor:
+        """New hand joint positions for a reset (E, hand DOFs): every hand at its default pose plus ``noise`` x a
+        uniform draw over each joint's range, clamped to the limits. The task writes them where its reset mask is."""
         sc, E = self.scene, self.num_envs
         lo, hi = sc.hand_lower, sc.hand_upper
         default = sc.default_joint_q[: sc.hand_dofs]

@@ -100,7 +100,7 @@ class ReorientEnv(HandEnv):
         """The hand near its default pose, the object above the palm, a new goal."""
         sc, cfg, E = self.scene, self.cfg, self.num_envs
         m = mask[:, None]
-        hand_q = self._reset_hands(mask, cfg.reset_dof_pos_noise)
+        hand_q = self._reset_hands(cfg.reset_dof_pos_noise)
         obj_pos = self._spawn + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
         obj_quat = self._random_rotations()
         q = torch.cat([hand_q, obj_pos, obj_quat], dim=1)

@@ -357,3 +357,10 @@ def test_a_checkpoint_of_another_network_is_a_one_line_error(trained, tmp_path, 
     one_line_error(capsys, eval_script.main, ["--checkpoint", str(tmp_path / "model_1.pt"), "--device", "cpu",
                                               "--splits", "test", "--episodes_per_object", "1", "--out",
                                               str(tmp_path / "eval")], "does not fit the policy")  # fmt: skip
+
+
+def test_a_run_that_fails_to_build_leaves_no_folder(tmp_path, capsys):
+    one_line_error(capsys, run.main, ["--task", "reorient", "--device", "cpu", "--num_envs", "2", "--log_root",
+                                      str(tmp_path), "--set", OBJECTS, "env.scene.object_scale=huge"],
+                   "object_scale='huge'")  # fmt: skip
+    assert not any((tmp_path / "reorient").iterdir())

@@ -203,11 +203,16 @@ def evaluate(argv=None):
         out.mkdir(parents=True, exist_ok=False)
     results = {"checkpoint": str(ckpt), "task": spec.name, "obs": run_config["obs"], "seed": args.seed,
                "overrides": args.set, "shuffled": shuffle, "host": host_info(device), "splits": {}}  # fmt: skip
-    for split in splits:
-        video = out / f"rollout_{split}" if args.video else None
-        summary, rows = evaluate_split(spec, run_config, str(ckpt), split, args.episodes_per_object, device,
-                                       args.seed, args.set, video, args.video_envs, shuffle=shuffle)  # fmt: skip
-        results["splits"][split] = {"summary": summary, "objects": rows}
+    try:
+        for split in splits:
+            video = out / f"rollout_{split}" if args.video else None
+            summary, rows = evaluate_split(spec, run_config, str(ckpt), split, args.episodes_per_object, device,
+                                           args.seed, args.set, video, args.video_envs, shuffle=shuffle)  # fmt: skip
+            results["splits"][split] = {"summary": summary, "objects": rows}
+    except BaseException:
+        if not args.out and not any(out.iterdir()):  # the folder made for this evaluation, still empty
+            out.rmdir()
+        raise
     write_json_atomic(out / "eval.json", results)
     lines = report(results, spec.metrics, ckpt)
     (out / "eval.md").write_text("\n".join(lines) + "\n")

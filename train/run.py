@@ -174,8 +174,13 @@ def train(args):
     print(f"run.py: run folder {log_dir}")
 
     torch.manual_seed(args.seed)
-    env = spec.env(env_cfg)
-    write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now: a run that fails to build leaves no config
+    try:
+        env = spec.env(env_cfg)
+    except BaseException:
+        if not any(log_dir.iterdir()):  # a run that fails to build leaves nothing behind
+            log_dir.rmdir()
+        raise
+    write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now, once the env is built
     # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script; only after the env is built, so
     # that its cached Local-Geo table is the full-fp32 one eval.py builds
     if args.device.startswith("cuda"):
