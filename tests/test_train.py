@@ -260,6 +260,11 @@ def test_bad_input_is_a_one_line_error_before_anything_is_built(trained, tmp_pat
         (plot_curves.main, [str(log_dir), "--at", "50,0"], "--at '50,0': give comma-separated positive numbers"),
         (slim_checkpoint.main, [str(junk), str(tmp_path / "x")], "not a readable checkpoint"),
     ]
+    if not torch.cuda.is_available():
+        table += [
+            (run.main, ["--device", "cuda:0"], "--device cuda:0: torch finds no CUDA device here"),
+            (eval_script.main, ["--checkpoint", ckpt, "--device", "cuda:0"], "torch finds no CUDA device"),
+        ]
     for fn, argv, match in table:
         one_line_error(capsys, fn, argv, match)
     assert not (tmp_path / "x").exists()
