@@ -29,7 +29,11 @@ class TaskSpec:
     feature_sets: tuple[str, ...]  # what eval.py --shuffle may name (the env's observation_slices)
 
 
-_TASKS = {"reorient": "dexrep_warp.tasks.reorient", "reorient_real": "dexrep_warp.tasks.reorient"}
+_TASKS = {
+    "reorient": "dexrep_warp.tasks.reorient",
+    "reorient_real": "dexrep_warp.tasks.reorient",
+    "handover": "dexrep_warp.tasks.handover",
+}
 
 
 def task_names() -> list[str]:

@@ -101,6 +101,7 @@ class SceneCfg:
     object_scale: str = "real"
     object_radius: float = 0.0486  # m, under object_scale="authors"
     object_friction: float | None = None  # sliding friction of the object; None keeps the asset's (1.0)
+    object_mass: float | None = None  # kg, every object (inertia follows at its shape); None: at the asset's density
     solver: SolverCfg = dataclasses.field(default_factory=SolverCfg)
 
 
@@ -136,9 +137,9 @@ def accumulate_overflow(step_bits: wp.array[wp.int32], bits: wp.array[wp.int32])
     bits[w] = bits[w] | step_bits[w]
 
 
-def _scale_body(builder, body: int, scale: float, friction: float | None) -> None:
+def _scale_body(builder, body: int, scale: float, friction: float | None, mass: float | None = None) -> None:
     """Scale a rigid body and its shapes about the body origin by ``scale`` at constant density (mass x s^3,
-    inertia x s^5), and set its shapes' friction (None keeps it)."""
+    inertia x s^5), then set its mass (inertia in proportion; None keeps it) and its shapes' friction (None: keep)."""
     for i in range(builder.shape_count):
         if builder.shape_body[i] != body:
             continue
@@ -150,13 +151,15 @@ def _scale_body(builder, body: int, scale: float, friction: float | None) -> Non
         builder.shape_transform[i] = wp.transform(wp.vec3(*(scale * np.asarray(p))), wp.quat(*q))
         builder.shape_scale[i] = wp.vec3(*(scale * np.asarray(builder.shape_scale[i])))
         builder.shape_collision_radius[i] *= scale
-    if scale == 1.0:
+    factor = scale**3 if mass is None else mass / builder.body_mass[body]  # mass x factor, inertia x factor s^2
+    if factor == 1.0 and scale == 1.0:
         return
     builder.body_com[body] = wp.vec3(*(scale * np.asarray(builder.body_com[body])))
-    builder.body_mass[body] *= scale**3
-    builder.body_inv_mass[body] /= scale**3
-    builder.body_inertia[body] = wp.mat33(*(scale**5 * np.asarray(builder.body_inertia[body])).ravel())
-    builder.body_inv_inertia[body] = wp.mat33(*(np.asarray(builder.body_inv_inertia[body]) / scale**5).ravel())
+    builder.body_mass[body] *= factor
+    builder.body_inv_mass[body] /= factor
+    k = scale**5 if mass is None else factor * scale**2
+    builder.body_inertia[body] = wp.mat33(*(k * np.asarray(builder.body_inertia[body])).ravel())
+    builder.body_inv_inertia[body] = wp.mat33(*(np.asarray(builder.body_inv_inertia[body]) / k).ravel())
 
 
 def _leaf(label: str) -> str:
@@ -250,6 +253,8 @@ class HandObjectScene:
             raise ValueError(f"HandObjectScene: object_radius={cfg.object_radius!r}; give a bounding radius > 0 (m)")
         if cfg.object_friction is not None and not (cfg.object_friction >= 0 and math.isfinite(cfg.object_friction)):
             raise ValueError(f"HandObjectScene: object_friction={cfg.object_friction!r}; give a friction >= 0 or None")
+        if cfg.object_mass is not None and not (cfg.object_mass > 0 and math.isfinite(cfg.object_mass)):
+            raise ValueError(f"HandObjectScene: object_mass={cfg.object_mass!r}; give a mass > 0 (kg) or None")
         if num_envs < len(object_names):
             raise ValueError(
                 f"HandObjectScene: {num_envs} envs cannot hold all {len(object_names)} objects; "
@@ -316,7 +321,7 @@ class HandObjectScene:
                 from dexrep_warp.assets.objects import read_bounding_radius
 
                 scale = cfg.object_radius / read_bounding_radius(usd)
-            _scale_body(world, world.body_count - 1, scale, cfg.object_friction)
+            _scale_body(world, world.body_count - 1, scale, cfg.object_friction, cfg.object_mass)
             if len(cfg.hands) > 1:  # negative groups meet every other group: the object (-1) and the static world (-2)
                 for i in range(world.shape_count):
                     body = world.shape_body[i]

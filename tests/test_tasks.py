@@ -12,7 +12,7 @@ from dexrep_warp.hands import get_hand, hand_names
 from dexrep_warp.rl import RunnerCfg
 from dexrep_warp.tasks import get_task, task_names
 
-PROP = {"reorient": 211, "reorient_real": 211}  # the authors' layouts
+PROP = {"reorient": 211, "reorient_real": 211, "handover": 338}  # the authors' layouts
 CASES = [(t, h, o) for t in task_names() for h in get_task(t).hands for o in get_task(t).obs_presets]
 
 
@@ -26,10 +26,11 @@ def test_every_task_builds_steps_and_observes_what_its_agent_expects(task, hand,
     cfg.objects = tuple(mf.split_objects(spec.env.split_task, "train")[:2])
     env = spec.env(cfg, verbose=False)
     rec = get_hand(hand)
-    assert env.num_actions == rec.num_actions
+    assert env.num_actions == rec.num_actions * len(env.scene.hands)
     n = rec.dexrep.num_keypoints
-    sizes = {"prop": PROP[task], "dexrep": 4 * n + cfg.dexrep.num_voxels, "localgeo": 64 * n}
     groups = spec.obs_presets[obs]
+    sizes = {g: 4 * n + cfg.dexrep.num_voxels if g.startswith("dexrep") else 64 * n for g in groups if g != "prop"}
+    sizes["prop"] = PROP[task]
     for _ in range(3):
         actions = torch.tensor(rng.uniform(-1, 1, size=(2, env.num_actions)), dtype=torch.float32)
         obs_td, reward, done, extras = env.step(actions)

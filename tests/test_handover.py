@@ -1,0 +1,97 @@
+"""The two-hand handover env on Warp's CPU device (2 worlds): reward, sticky success, falls, time-outs, layout."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from dexrep_warp.assets import manifest as mf
+from dexrep_warp.tasks import get_task
+
+E = 2
+
+
+@pytest.fixture(scope="module")
+def env():
+    spec = get_task("handover")
+    cfg = spec.env_cfg()
+    cfg.device, cfg.num_envs = "cpu", E
+    cfg.objects = tuple(mf.split_objects("handover", "train")[:E])
+    return spec.env(cfg, verbose=False)
+
+
+def hold(env):
+    """The actions that keep both hands at their current targets."""
+    sc = env.scene
+    return env._actions_of(sc.joint_target_q[:, : sc.hand_coords])
+
+
+def place_object(env, pos):
+    """Move the object (at rest) to ``pos``; the next step's physics starts from the joint state."""
+    sc = env.scene
+    q = sc.joint_q.clone()
+    q[:, sc.object_q_start : sc.object_q_start + 3] = pos
+    sc.joint_q.copy_(q)
+    sc.joint_qd.zero_()
+
+
+def test_layout_and_the_two_hands(env):
+    sc = env.scene
+    obs = env.get_observations()
+    assert {k: v.shape[1] for k, v in obs.items()} == {"prop": 338, "dexrep_throw": 1080, "localgeo_throw": 1280,
+                                                       "dexrep_catch": 1080, "localgeo_catch": 1280}  # fmt: skip
+    assert env.num_actions == 40 and [h.actuators for h in sc.hands] == [slice(0, 20), slice(20, 40)]
+    prop = obs["prop"].numpy()
+    np.testing.assert_allclose(prop[:, 314:321], sc.body_q[:, sc.object_body].numpy(), atol=1e-6)  # object pose
+    np.testing.assert_allclose(prop[:, 327:334], torch.cat([env._goal_pos, env.goal_quat], 1).numpy(), atol=1e-6)
+    for k, (h, tips) in enumerate(zip(sc.hands, env._fingertips)):  # each hand's own fingertips (157 per hand)
+        np.testing.assert_allclose(prop[:, 157 * k + 72 : 157 * k + 79], sc.body_q[:, tips[0]].numpy(), atol=1e-6)
+        assert tips.min() >= h.bodies.start and tips.max() < h.bodies.stop
+    # the goal lies 0.25 m from the start towards the catching hand's palm, above it
+    catch_palm = sc.body_q[0, sc.hands[1].palm, :3]
+    start, goal = env._start[0], env._goal_pos[0]
+    assert torch.linalg.norm(goal - catch_palm) < torch.linalg.norm(start - catch_palm) - 0.2
+    assert goal[2] > catch_palm[2]
+
+
+def test_reward_sticky_success_and_the_final_pose(env):
+    env.reset()
+    sc = env.scene
+    place_object(env, env._goal_pos.clone())  # at the goal: the flag is set
+    _, reward, done, _ = env.step(hold(env))
+    obj = sc.body_q[:, sc.object_body].numpy().astype(np.float64)
+    d = np.linalg.norm(obj[:, :3] - env._goal_pos.numpy(), axis=1)
+    theta = (Rotation.from_quat(obj[:, 3:7]) * Rotation.from_quat(env.goal_quat.numpy()).inv()).magnitude()
+    np.testing.assert_allclose(reward.numpy(), np.exp(-0.2 * (50 * d + theta)), rtol=1e-4)  # the authors'
+    reached = d < 0.02
+    assert reached.any(), d  # the object barely moves in one step
+    assert np.array_equal(env.last_episode["goal_reached_rate"].numpy() == 1, reached)
+    place_object(env, env._start.clone())  # away from the goal again: still reached, not at the final pose
+    env.cfg.reward.kind = "paper"
+    try:
+        _, reward, _, _ = env.step(hold(env))
+    finally:
+        env.cfg.reward.kind = "authors"
+    obj = sc.body_q[:, sc.object_body].numpy()
+    d = np.linalg.norm(obj[:, :3] - env._goal_pos.numpy(), axis=1)
+    np.testing.assert_allclose(reward.numpy(), np.exp(-10 * d), rtol=1e-4)  # the paper's, no bonus out there
+    assert np.array_equal(env.last_episode["goal_reached_rate"].numpy() == 1, reached)
+    assert (env.last_episode["final_pose_rate"] == 0).all()
+
+
+def test_a_dropped_object_ends_the_episode_and_so_does_the_time_limit(env):
+    env.reset()
+    sc = env.scene
+    pos = env._start.clone()
+    pos[0, 2] -= env.cfg.fall_depth + 0.05  # env 0: below the fall depth
+    place_object(env, pos)
+    env.episode_length_buf[1] = env.max_episode_length - 1  # env 1: its last step
+    _, _, done, extras = env.step(hold(env))
+    assert done.tolist() == [True, True]
+    assert not extras["time_outs"][0] and extras["time_outs"][1]
+    assert env.last_episode["fall_rate"].tolist() == [1.0, 0.0]
+    # both re-spawned on the throwing palm, a new episode
+    assert (env.episode_length_buf == 0).all()
+    assert (sc.body_q[:, sc.object_body, :3] - env._start).abs().max() <= env.cfg.reset_position_noise + 1e-5
