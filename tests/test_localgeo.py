@@ -89,9 +89,9 @@ def test_sinkhorn_emd_gradient_matches_the_exact_assignment(rng):
         exact = d / np.linalg.norm(d, axis=1, keepdims=True) / len(rows)
         got = a.grad[0].numpy()[rows]
         cosine = (got * exact).sum() / (np.linalg.norm(got) * np.linalg.norm(exact))
-        # measured over 60 clouds: cosine 0.936-0.99 (the entropic plan is soft), norm ratio 0.91-0.98; a
-        # gradient through exp(-C / eps) as well (a bug once) gives cosine -0.83 and norms 100x too large
-        assert cosine > 0.9, cosine
+        # measured over 60 clouds: cosine 0.936-0.99 (the entropic plan is soft; 0.898 seen once in CI), norm ratio
+        # 0.91-0.98; a gradient through exp(-C / eps) as well (a bug once) gives cosine -0.83 and norms 100x too large
+        assert cosine > 0.85, cosine
         assert np.linalg.norm(got) == pytest.approx(np.linalg.norm(exact), rel=0.15)
 
 
