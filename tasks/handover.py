@@ -21,7 +21,7 @@ from dexrep_warp import quat
 from dexrep_warp.config import DexRepConfig
 from dexrep_warp.tasks import TaskSpec, agents
 from dexrep_warp.tasks.hand_env import HandEnv, HandEnvCfg
-from dexrep_warp.tasks.scene import HandMountCfg, SceneCfg, TableCfg
+from dexrep_warp.tasks.scene import SceneCfg, TableCfg, mount
 
 OBS_PRESETS = {
     "base": ("prop",),
@@ -37,7 +37,7 @@ METRICS = ("goal_reached_rate", "final_pose_rate", "fall_rate")
 REWARDS = ("authors", "paper")
 # The catching hand's mount: its root 1 m from the throwing hand's root, along the throwing hand's fingers (-y of the
 # asset frame, whose hand root sits at (1, 1.25, 0.15)), turned by pi about z: p -> Rz(pi) p + (2, 1.5, 0)
-CATCH_MOUNT = HandMountCfg(prefix="catch", pos=(2.0, 1.5, 0.0), rot=(0.0, 0.0, 1.0, 0.0))
+CATCH_POSE = {"pos": (2.0, 1.5, 0.0), "rot": (0.0, 0.0, 1.0, 0.0)}
 
 
 @dataclasses.dataclass
@@ -53,7 +53,7 @@ class HandoverRewardCfg:
 def handover_scene() -> SceneCfg:
     """The authors' objects (4.86 cm bounding radius, 0.1 kg), the two hands, the table."""
     return SceneCfg(
-        hands=(HandMountCfg(prefix="throw"), CATCH_MOUNT),
+        hands=(mount("shadow", prefix="throw"), mount("shadow", prefix="catch", **CATCH_POSE)),
         table=TableCfg(top=-0.25, center=(1.0, 0.75), half_extents=(0.3, 0.75, 0.02)),
         spawn_offset=(0.0, -0.10, 0.05),  # on the throwing palm (the authors': hand root + (0, -0.39, 0.04))
         object_scale="authors",
@@ -162,7 +162,7 @@ class HandoverEnv(HandEnv):
 # ------------------------------------------------------------------------------------------------- registry
 def _env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
     cfg = HandoverEnvCfg()
-    cfg.scene.hands = tuple(dataclasses.replace(m, hand=hand) for m in cfg.scene.hands)
+    cfg.scene.hands = tuple(mount(hand, prefix=m.prefix, pos=m.pos, rot=m.rot) for m in cfg.scene.hands)
     return cfg
 
 

@@ -19,7 +19,7 @@ from dexrep_warp import quat
 from dexrep_warp.config import DexRepConfig
 from dexrep_warp.tasks import TaskSpec, agents, mdp
 from dexrep_warp.tasks.hand_env import HandEnv, HandEnvCfg
-from dexrep_warp.tasks.scene import HandMountCfg, SceneCfg
+from dexrep_warp.tasks.scene import SceneCfg, mount
 
 OBS_PRESETS = {
     "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy
@@ -185,7 +185,7 @@ class ReorientEnv(HandEnv):
 # ------------------------------------------------------------------------------------------------- registry
 def _env_cfg(hand: str = "shadow", real_size: bool = False) -> ReorientEnvCfg:
     cfg = ReorientEnvCfg()
-    cfg.scene.hands = (HandMountCfg(hand=hand),)
+    cfg.scene.hands = (mount(hand),)
     if real_size:
         cfg.scene.object_scale = "real"
     return cfg

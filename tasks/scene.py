@@ -76,12 +76,19 @@ class TableCfg:
     friction: float = 1.0
 
 
+def mount(hand: str = "shadow", **fields) -> HandMountCfg:
+    """A mount of ``hand`` with the record's drive and gravity compensation written out, so that the run's config
+    shows them and ``--set env.scene.hands.N.drive.<field>=...`` reaches them."""
+    rec = get_hand(hand)
+    return HandMountCfg(hand=hand, **{"drive": rec.drive, "gravity_compensation": rec.gravity_compensation} | fields)
+
+
 OBJECT_SCALES = ("real", "authors")
 
 
 @dataclasses.dataclass
 class SceneCfg:
-    hands: tuple[HandMountCfg, ...] = (HandMountCfg(),)
+    hands: tuple[HandMountCfg, ...] = dataclasses.field(default_factory=lambda: (mount("shadow"),))
     table: TableCfg | None = None
     control_dt: float = 1.0 / 60.0
     substeps: int = 2  # physics steps per control step (solver dt = control_dt / substeps)
@@ -209,14 +216,14 @@ def _move_floor(builder, z: float) -> None:
             builder.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
 
 
-def _mounted(mount: HandMountCfg, p: np.ndarray) -> np.ndarray:
+def _mounted(m: HandMountCfg, p: np.ndarray) -> np.ndarray:
     """A point of the hand asset's frame in the world, for a mount that turns about z."""
-    x, y, z, w = mount.rot
+    x, y, z, w = m.rot
     angle = 2.0 * math.atan2(z, w)
     c, s = math.cos(angle), math.sin(angle)
     if angle == 0.0:
-        return np.asarray(p, dtype=np.float64) + np.asarray(mount.pos)
-    return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]) + np.asarray(mount.pos)
+        return np.asarray(p, dtype=np.float64) + np.asarray(m.pos)
+    return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]) + np.asarray(m.pos)
 
 
 def _is_yaw(q) -> bool:

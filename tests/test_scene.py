@@ -90,3 +90,19 @@ def test_the_object_rests_on_the_other_hand_and_on_the_table(two_hands):
     z = sc.body_q[:, sc.object_body, 2]
     assert start[0, 2] - 0.12 < z[0] < start[0, 2], float(z[0])  # on the palm (catching hand's palm faces up too)
     assert sc.cfg.table.top < z[1] < start[1, 2], float(z[1])  # on the table
+
+
+def test_a_mounts_drive_sets_its_actuators_gains():
+    """--set env.scene.hands.N.drive.<field> reaches the model: the mount's drive replaces the hand record's."""
+    import dataclasses
+
+    from dexrep_warp.tasks.scene import mount
+
+    stiff = mount("shadow")
+    stiff = dataclasses.replace(
+        stiff, drive=dataclasses.replace(stiff.drive, finger_stiffness=20.0, wrist_stiffness=7.0)
+    )
+    sc = HandObjectScene(SceneCfg(hands=(stiff,)), 1, ["013_apple"], device="cpu", verbose=False)
+    kp = sc.solver.mjw_model.actuator_gainprm.numpy().reshape(-1, sc.num_actuators, 10)[0, :, 0]
+    wrist = np.array(["WRJ" in j for j in sc.actuator_joints])
+    assert np.allclose(kp[wrist], 7.0) and np.allclose(kp[~wrist], 20.0), kp
