@@ -298,6 +298,8 @@ class HandObjectScene:
             palms.append(_mounted(m, state.body_q.numpy()[palm][:3]))
         self.spawn_pos = palms[0] + np.asarray(cfg.spawn_offset)
         self.floor_z = float(palms[0][2]) - cfg.floor_below_palm
+        for m, (_, b, _, _) in zip(cfg.hands, hand_builders):
+            _move_floor(b, self.floor_z - m.pos[2])  # mounts turn about z only, so the planes stay level
 
         # ---- one world template per object: the hands, the table, then the object as a free body
         templates = []
@@ -306,7 +308,6 @@ class HandObjectScene:
             world = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(world)
             for k, (m, (_, b, _, _)) in enumerate(zip(cfg.hands, hand_builders)):
-                _move_floor(b, self.floor_z - m.pos[2])
                 identity = m.pos == (0.0, 0.0, 0.0) and tuple(m.rot) == (0.0, 0.0, 0.0, 1.0)
                 xform = None if identity else wp.transform(wp.vec3(*m.pos), wp.quat(*m.rot))
                 first = world.shape_count
