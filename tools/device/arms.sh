@@ -7,10 +7,10 @@
 #
 # start: installs this tree beside the staged bundle (/tmp/site), copies it (the next call's tree replaces this
 # one), and starts every arm for MINUTES minutes of training at 8192 envs unless its args say otherwise; returns at
-# once. collect: waits up to WAIT_S seconds or until every arm has ended, then returns each arm's progress log and
-# TensorBoard events (and its newest checkpoint: "slim" without the optimizer state, as train/slim_checkpoint.py, or
-# "full") as $OUT/arms.tgz.N (15 MiB parts; at most 8 files and 64 MiB come back). Unpack here with:
-# cat arms.tgz.* | tar -xz -C DIR
+# once. collect: waits up to WAIT_S seconds or until every arm has ended, then returns each arm as a run folder
+# (progress.log, run_config.json, TensorBoard events and, with "slim" or "full", its newest checkpoint without or with
+# the optimizer state; eval.py and run.py --resume take it) as $OUT/arms.tgz.N (15 MiB parts; at most 8 files and
+# 64 MiB come back). Unpack here with: cat arms.tgz.* | tar -xz -C DIR
 set -u -o pipefail
 out=${OUT:-/tmp/out}
 arms=/tmp/arms
@@ -53,35 +53,29 @@ collect)
     sleep 5
   done
   nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader
-  files=()
+  pack=/tmp/arms_out  # each arm returned as a run folder: progress.log, run_config.json, events, a checkpoint
+  rm -rf "$pack" "$out"/arms.tgz.*
   for run in "$arms"/*/; do
     name=$(basename "$run")
     [ -f "$run/train.log" ] || { echo "== $name: no train.log yet"; continue; }
     state="running"; [ -f "$run/exit_code" ] && state="ended, exit code $(cat "$run/exit_code")"
+    mkdir -p "$pack/$name"
     # run.py's progress lines and errors, without rsl-rl's per-iteration block and Warp's module lines
     grep -v -E '^ *$|^#+$|^-+$|Learning iteration|^ +[A-Za-z][A-Za-z /_.-]*: |^Module |^Warp |Warning|warn\(|torchvision' \
-      "$run/train.log" >"$run/progress.log"
-    echo "== $name: $state; $(grep -c '^it ' "$run/progress.log") iterations"
-    tail -n 3 "$run/progress.log"
-    files+=("$name/progress.log" "$name/run_config.json")
-    for f in "$run"/events.out.tfevents.*; do [ -f "$f" ] && files+=("$name/$(basename "$f")"); done
-    if [ -n "${3:-}" ]; then  # the newest checkpoint not being written (a save takes well under a second)
-      ckpt=$(find "$run" -maxdepth 1 -name 'model_*.pt' ! -newermt '3 seconds ago' | sort -V | tail -1)
-      if [ -n "$ckpt" ] && [ "$3" = slim ]; then
-        mkdir -p "$run/slim"
-        python3 -c "import sys, torch; c = torch.load(sys.argv[1], map_location='cpu', weights_only=False); \
-c.pop('optimizer_state_dict', None); torch.save(c, sys.argv[2])" "$ckpt" "$run/slim/$(basename "$ckpt")"
-        files+=("$name/slim/$(basename "$ckpt")")
-      elif [ -n "$ckpt" ]; then
-        files+=("$name/$(basename "$ckpt")")
-      fi
+      "$run/train.log" >"$pack/$name/progress.log"
+    echo "== $name: $state; $(grep -c '^it ' "$pack/$name/progress.log") iterations"
+    tail -n 3 "$pack/$name/progress.log"
+    cp "$run"/run_config.json "$run"/events.out.tfevents.* "$pack/$name/" 2>/dev/null
+    ckpt=$(ls -v "$run"/model_*.pt 2>/dev/null | tail -1)  # written atomically: a listed checkpoint is whole
+    if [ -n "$ckpt" ] && [ "${3:-}" = slim ]; then
+      python3 -c "import sys, torch; c = torch.load(sys.argv[1], map_location='cpu', weights_only=False); \
+c.pop('optimizer_state_dict', None); torch.save(c, sys.argv[2])" "$ckpt" "$pack/$name/$(basename "$ckpt")"
+    elif [ -n "$ckpt" ] && [ "${3:-}" = full ]; then
+      cp "$ckpt" "$pack/$name/"
     fi
   done
-  existing=()
-  for f in "${files[@]}"; do [ -f "$arms/$f" ] && existing+=("$f"); done
-  rm -f "$out"/arms.tgz.*
-  tar -C "$arms" -czf - "${existing[@]}" | split -b 15m -d -a 1 - "$out/arms.tgz."
+  tar -C "$pack" -czf - . | split -b 15m -d -a 1 - "$out/arms.tgz."
   ls -la "$out" ;;
 *)
-  echo "arms.sh: start MINUTES NAME ARGS [NAME ARGS ...] | collect WAIT_S [checkpoints]"; exit 2 ;;
+  echo "arms.sh: start MINUTES NAME ARGS [NAME ARGS ...] | collect WAIT_S [slim|full]"; exit 2 ;;
 esac
