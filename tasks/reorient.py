@@ -12,6 +12,7 @@ fall termination and the per-episode outcome (goals reached, final pose, fall).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -155,7 +156,9 @@ class ReorientEnv(HandEnv):
 
     # ----------------------------------------------------------------------------------- observations
     def _task_observations(self) -> dict[str, torch.Tensor]:
-        """prop (211): the authors' layout."""
+        """prop: the authors' layout (211 for the Shadow hand): joint positions scaled to [-1, 1], 0.2 x velocities,
+        10 x actuator forces, the object's pose, velocity and 0.2 x angular velocity, the goal pose, the object-to-goal
+        rotation, fingertip poses and velocities, 10 x fingertip forces and torques, the last actions."""
         sc, cfg = self.scene, self.cfg
         n = sc.hand_dofs
         q, qd = sc.joint_q[:, :n], sc.joint_qd[:, :n]
@@ -183,9 +186,22 @@ class ReorientEnv(HandEnv):
 
 
 # ------------------------------------------------------------------------------------------------- registry
+# each hand palm up, and where the object spawns: from the palm origin, world axes, 11 cm above the palm's face
+_S = math.sqrt(0.5)
+PALM_UP = {
+    "shadow": ({}, (0.0, -0.10, 0.11)),  # the asset's own placement; the authors' spawn
+    # the palm faces +x of its frame with the fingers along +z, and the asset turns it by pi about z: this mount puts
+    # the face up and the fingers towards -x, its root welded; the palm's centre is then 4.75 cm along +x and its face
+    # 1.1 cm above the palm origin (measured on the converted model)
+    "allegro": ({"rot": (_S, 0.0, -_S, 0.0), "fixed_base": True}, (0.0475, 0.0, 0.12)),
+}
+
+
 def _env_cfg(hand: str = "shadow", real_size: bool = False) -> ReorientEnvCfg:
     cfg = ReorientEnvCfg()
-    cfg.scene.hands = (mount(hand),)
+    placement, spawn = PALM_UP[hand]
+    cfg.scene.hands = (mount(hand, **placement),)
+    cfg.scene.spawn_offset = spawn
     if real_size:
         cfg.scene.object_scale = "real"
     return cfg
@@ -195,7 +211,7 @@ def _agent(preset: str, env_cfg: ReorientEnvCfg):
     return agents.ppo(preset, OBS_PRESETS[env_cfg.obs])
 
 
-_COMMON = dict(env=ReorientEnv, agent=_agent, hands=("shadow",), obs_presets=OBS_PRESETS, presets=agents.PRESETS,
+_COMMON = dict(env=ReorientEnv, agent=_agent, hands=tuple(PALM_UP), obs_presets=OBS_PRESETS, presets=agents.PRESETS,
                metrics=METRICS, feature_sets=FEATURE_SETS)  # fmt: skip
 TASKS = {
     "reorient": TaskSpec(name="reorient", env_cfg=_env_cfg, **_COMMON),

@@ -50,12 +50,14 @@ class SolverCfg:
 class HandMountCfg:
     """One hand of the scene: which one (``dexrep_warp.hands``), where, under which name, driven how.
 
-    pos, rot: a transform applied to the hand asset's own frame (rot a quaternion (x, y, z, w) about z only, so that
-        the floor stays level); identity keeps the asset's placement.
+    pos, rot: a transform applied to the hand asset's own frame (rot a unit quaternion (x, y, z, w); about z only for
+        an asset with its own floor, which must stay level); identity keeps the asset's placement.
     prefix: label prefix of this copy's bodies and joints ("" for a one-hand scene); also the hand's name in the
         task's observation groups.
     drive: PD gains; None takes the hand record's.
     gravity_compensation: None takes the hand record's.
+    fixed_base: weld the asset's root to the world (a hand model with a free base, e.g. the Allegro); False keeps the
+        asset's root joint.
     """
 
     hand: str = "shadow"
@@ -64,6 +66,7 @@ class HandMountCfg:
     rot: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     drive: DriveCfg | None = None
     gravity_compensation: bool | None = None
+    fixed_base: bool = False
 
 
 @dataclasses.dataclass
@@ -208,22 +211,25 @@ def _configure_drives(builder, hand: HandCfg, drive: DriveCfg) -> None:
 
 def _move_floor(builder, z: float) -> None:
     """Put the builder's static ground planes at height ``z`` (SceneCfg.floor_below_palm says why)."""
-    import newton
-
-    for i in range(builder.shape_count):
-        if builder.shape_body[i] == -1 and builder.shape_type[i] == newton.GeoType.PLANE:
-            p, q = builder.shape_transform[i][:3], builder.shape_transform[i][3:]
-            builder.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
+    for i in _static_planes(builder):
+        p, q = builder.shape_transform[i][:3], builder.shape_transform[i][3:]
+        builder.shape_transform[i] = wp.transform(wp.vec3(p[0], p[1], z), wp.quat(*q))
 
 
 def _mounted(m: HandMountCfg, p: np.ndarray) -> np.ndarray:
-    """A point of the hand asset's frame in the world, for a mount that turns about z."""
-    x, y, z, w = m.rot
-    angle = 2.0 * math.atan2(z, w)
-    c, s = math.cos(angle), math.sin(angle)
-    if angle == 0.0:
+    """A point of the hand asset's frame in the world."""
+    if tuple(m.rot) == (0.0, 0.0, 0.0, 1.0):
         return np.asarray(p, dtype=np.float64) + np.asarray(m.pos)
-    return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]) + np.asarray(m.pos)
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(m.rot).apply(np.asarray(p, dtype=np.float64)) + np.asarray(m.pos)
+
+
+def _static_planes(builder) -> list[int]:
+    import newton
+
+    return [i for i in range(builder.shape_count) if builder.shape_body[i] == -1
+            and builder.shape_type[i] == newton.GeoType.PLANE]  # fmt: skip
 
 
 def _is_yaw(q) -> bool:
@@ -246,9 +252,9 @@ class HandObjectScene:
             raise ValueError(f"HandObjectScene: hands need distinct, non-empty prefixes, got {prefixes}")
         for m in cfg.hands:
             get_hand(m.hand)  # a one-line error for an unknown hand
-            if not _is_yaw(m.rot):
-                raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} rot={m.rot}; mounts turn about z only "
-                                 "(a unit quaternion (0, 0, z, w))")  # fmt: skip
+            if not (len(m.rot) == 4 and abs(math.sqrt(sum(c * c for c in m.rot)) - 1.0) < 1e-6):
+                raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} rot={m.rot}; give a unit quaternion "
+                                 "(x, y, z, w)")  # fmt: skip
         if not object_names:
             raise ValueError("HandObjectScene: object_names is empty; pass the split's objects")
         if not cfg.floor_below_palm > 0:
@@ -285,7 +291,10 @@ class HandObjectScene:
             rec = get_hand(m.hand)
             b = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(b)
-            _load_usd(b, root / manifest["robots"][rec.asset]["usd"])
+            _load_usd(b, root / manifest["robots"][rec.asset]["usd"], **({"floating": False} if m.fixed_base else {}))
+            if not _is_yaw(m.rot) and _static_planes(b):
+                raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} rot={m.rot}: its asset has a floor, so "
+                                 "it turns about z only (a unit quaternion (0, 0, z, w))")  # fmt: skip
             drive = m.drive or rec.drive
             if drive is not None:
                 _configure_drives(b, rec, drive)
@@ -299,7 +308,8 @@ class HandObjectScene:
         self.spawn_pos = palms[0] + np.asarray(cfg.spawn_offset)
         self.floor_z = float(palms[0][2]) - cfg.floor_below_palm
         for m, (_, b, _, _) in zip(cfg.hands, hand_builders):
-            _move_floor(b, self.floor_z - m.pos[2])  # mounts turn about z only, so the planes stay level
+            _move_floor(b, self.floor_z - m.pos[2])  # an asset with planes turns about z only: they stay level
+        own_floor = not any(_static_planes(b) for _, b, _, _ in hand_builders)  # else the scene adds one
 
         # ---- one world template per object: the hands, the table, then the object as a free body
         templates = []
@@ -317,6 +327,8 @@ class HandObjectScene:
                     for i in range(first, world.shape_count):
                         if world.shape_collision_group[i] > 0:
                             world.shape_collision_group[i] = 2 + k
+            if own_floor:
+                world.add_ground_plane(height=self.floor_z)
             if cfg.table is not None:
                 t = cfg.table
                 hx, hy, hz = t.half_extents

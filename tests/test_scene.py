@@ -64,7 +64,7 @@ def test_the_table_is_a_static_box_and_bad_mounts_are_clear_errors(two_hands):
     assert boxes.sum() == 2  # one per world
     with pytest.raises(ValueError, match="distinct, non-empty prefixes"):
         HandObjectScene(SceneCfg(hands=(HandMountCfg(), HandMountCfg())), 2, ["013_apple"], device="cpu")
-    with pytest.raises(ValueError, match="mounts turn about z only"):
+    with pytest.raises(ValueError, match="its asset has a floor, so it turns about z only"):
         HandObjectScene(SceneCfg(hands=(HandMountCfg(rot=(1.0, 0.0, 0.0, 0.0)),)), 2, ["013_apple"], device="cpu")
     with pytest.raises(ValueError, match="unknown hand 'robotiq'"):
         HandObjectScene(SceneCfg(hands=(HandMountCfg(hand="robotiq"),)), 2, ["013_apple"], device="cpu")

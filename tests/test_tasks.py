@@ -6,13 +6,21 @@ import numpy as np
 import pytest
 import torch
 
+from dexrep_warp import quat
 from dexrep_warp.assets import manifest as mf
 from dexrep_warp.features import resolve_links
 from dexrep_warp.hands import get_hand, hand_names
 from dexrep_warp.rl import RunnerCfg
 from dexrep_warp.tasks import get_task, task_names
 
-PROP = {"reorient": 211, "reorient_real": 211, "handover": 338}  # the authors' layouts
+# the authors' layouts for the Shadow hand; the same layouts for another hand's joints, fingertips and actions
+PROP = {
+    ("reorient", "shadow"): 211,
+    ("reorient_real", "shadow"): 211,
+    ("handover", "shadow"): 338,
+    ("reorient", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
+    ("reorient_real", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
+}
 CASES = [(t, h, o) for t in task_names() for h in get_task(t).hands for o in get_task(t).obs_presets]
 
 
@@ -30,7 +38,7 @@ def test_every_task_builds_steps_and_observes_what_its_agent_expects(task, hand,
     n = rec.dexrep.num_keypoints
     groups = spec.obs_presets[obs]
     sizes = {g: 4 * n + cfg.dexrep.num_voxels if g.startswith("dexrep") else 64 * n for g in groups if g != "prop"}
-    sizes["prop"] = PROP[task]
+    sizes["prop"] = PROP[task, hand]
     for _ in range(3):
         actions = torch.tensor(rng.uniform(-1, 1, size=(2, env.num_actions)), dtype=torch.float32)
         obs_td, reward, done, extras = env.step(actions)
@@ -73,3 +81,27 @@ def test_hand_record_matches_its_model(name):
     assert np.isfinite(np.array([k.offset for k in rec.dexrep.keypoints])).all()
     solver = newton.solvers.SolverMuJoCo(builder.finalize(device="cpu"), use_mujoco_cpu=True)
     assert solver.mj_model.nu == rec.num_actions
+
+
+@pytest.mark.parametrize("hand", get_task("reorient").hands)
+def test_every_reorientation_hand_is_palm_up_and_catches_the_spawned_object(hand):
+    """Held at its default pose, the hand catches the object spawned above its palm: a third of a second later the
+    object lies on the palm (below its spawn, above the palm, no fall), whatever the hand. (Round objects roll off
+    a still Shadow palm later: its palm is not level.)"""
+    spec = get_task("reorient")
+    cfg = spec.env_cfg(hand=hand)
+    cfg.device, cfg.num_envs, cfg.obs = "cpu", 2, "base"
+    cfg.objects = tuple(mf.split_objects("reorient", "train")[:2])
+    cfg.reset_dof_pos_noise = 0.0
+    env = spec.env(cfg, verbose=False)
+    sc = env.scene
+    still = env._actions_of(sc.joint_q[:, : sc.hand_coords])
+    palm = sc.body_q[:, sc.hands[0].palm, :3].clone()
+    face = quat.quat_rotate(sc.body_q[:, sc.hands[0].palm, 3:7], torch.tensor(get_hand(hand).palm_normal).expand(2, 3))
+    assert (face[:, 2] > 0.9).all(), face  # the palm looks up
+    start = sc.body_q[:, sc.object_body, 2].clone()
+    for _ in range(20):
+        _, _, done, _ = env.step(still)
+        assert not done.any(), "the object fell past the palm"
+    z = sc.body_q[:, sc.object_body, 2]
+    assert ((z > palm[:, 2]) & (z < start - 0.03)).all(), (z - palm[:, 2], start - palm[:, 2])

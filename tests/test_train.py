@@ -230,7 +230,7 @@ def test_bad_input_is_a_one_line_error_before_anything_is_built(trained, tmp_pat
         (run.main, ["--task", "juggle", *cpu], "unknown task 'juggle'"),
         (run.main, ["--preset", "fast", *cpu], "--preset fast: task 'reorient' has ['isaaclab', 'paper']"),
         (run.main, ["--obs", "everything", *cpu], "--obs everything: task 'reorient' has ['dexrep', 'base']"),
-        (run.main, ["--hand", "robotiq", *cpu], "--hand robotiq: task 'reorient' has ['shadow']"),
+        (run.main, ["--hand", "robotiq", *cpu], "--hand robotiq: task 'reorient' has ['shadow', 'allegro']"),
         (run.main, ["--num_envs", "-5", *cpu], "--num_envs -5: give at least 1 env"),
         (run.main, ["--num_envs", "0", *cpu], "--num_envs 0: give at least 1 env"),
         (run.main, ["--max_iterations", "0", *cpu], "--max_iterations 0: give at least 1"),

@@ -39,6 +39,7 @@ class HandCfg:
     name: registry name ("shadow").
     asset: its robot in ``assets_usd/manifest.json``.
     palm: the palm body; spawns and goals are placed relative to its origin.
+    palm_normal: the direction the palm's face looks in, in the palm body's frame (unit).
     wrist_joints: joint-name fragments of the joints driven with the wrist gains (the rest get the finger gains).
     fingertips: bodies whose pose, velocity and force go into the proprioceptive observation.
     drive: default PD gains (a task's scene may override them); None keeps the model's actuators as authored.
@@ -52,6 +53,7 @@ class HandCfg:
     name: str
     asset: str
     palm: str
+    palm_normal: tuple[float, float, float]
     wrist_joints: tuple[str, ...]
     fingertips: tuple[str, ...]
     drive: DriveCfg | None

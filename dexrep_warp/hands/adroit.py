@@ -19,6 +19,7 @@ HAND = HandCfg(
     name="adroit",
     asset="adroit_hand",
     palm="palm",
+    palm_normal=(0.0, -1.0, 0.0),  # the Shadow hand's frames
     wrist_joints=("ART", "ARR", "WRJ"),  # the arm's slides and hinges stand in for the wrist pose
     fingertips=tuple(f"{f}distal" for f in FINGERS),
     drive=None,  # the model's actuators (arm position servos, wrist kp 10, fingers kp 1); not yet tuned for Newton

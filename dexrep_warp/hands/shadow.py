@@ -24,6 +24,7 @@ HAND = HandCfg(
     name="shadow",
     asset="shadow_hand",
     palm="palm",
+    palm_normal=(0.0, -1.0, 0.0),  # +y is the back of the hand in its link frames
     wrist_joints=("WRJ",),
     fingertips=tuple(f"{f}distal" for f in FINGERS),
     # Isaac Lab's Newton Shadow-hand settings: wrist 5 / 0.5, fingers 1 / 0.1, armature 2e-3, friction 1e-2
