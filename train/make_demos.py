@@ -1,0 +1,148 @@
+"""Human grasp demonstrations for the Adroit: MyoDM's GRAB clips retargeted, one .npz per grasp train object.
+
+    python train/make_demos.py                                  # every grasp train object with a clip -> logs/demos/
+    python train/make_demos.py --objects mug,apple --out demos/
+    python train/make_demos.py --objects mug --clip mug_pass1   # one clip instead of the best of the object's clips
+
+Per object: its MyoDM clips (envpool-assets-mujoco-large 0.4.0) cropped from the hand within --approach of the object
+to the lift (the object --lift_height above its rest), the MyoHand's keypoints in the object frame, each clip placed
+where the Adroit's arm follows it best, the best one retargeted frame by frame (dexrep_warp/demos/, docs/demos.md).
+Writes OUT/<object>.npz and OUT/summary.json, and prints the per-frame error statistics. Grasp test objects are
+refused: demonstrations never see the test split. Bad input is one line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dexrep_warp.cli import checked_main, positive
+from dexrep_warp.demos.split import NO_CLIP, check_train_object
+
+PROG = "make_demos.py"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's usage errors are bad input too: one line, exit code 2
+        raise ValueError(message)
+
+
+def parse(argv):
+    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--objects", default="all", help="comma-separated grasp train objects, or all (default)")
+    p.add_argument("--clip", default=None, help="one clip, e.g. mug_pass1 (with a single --objects)")
+    p.add_argument("--out", default="logs/demos", help="output folder (default logs/demos)")
+    p.add_argument("--lift_height", type=float, default=0.05, help="m above the rest height that ends a demo")
+    p.add_argument("--approach", type=float, default=0.10, help="m from the object at which a demo starts")
+    p.add_argument("--max_frames", type=int, default=None, help="keep the last N frames of each crop")
+    p.add_argument("--smooth", type=float, default=None, help="weight of ||q_t - q_{t-1}||^2 (default 0.03)")
+    args = p.parse_args(argv)
+    positive("--lift_height", args.lift_height)
+    positive("--approach", args.approach)
+    if args.max_frames is not None and args.max_frames < 2:
+        raise ValueError(f"--max_frames {args.max_frames}: give a whole number >= 2")
+    if args.smooth is not None and not (np.isfinite(args.smooth) and args.smooth >= 0):
+        raise ValueError(f"--smooth {args.smooth}: give a number >= 0")
+    return args
+
+
+def objects(text: str) -> list[str]:
+    from dexrep_warp.assets.manifest import split_objects
+
+    if text == "all":
+        return [n for n in split_objects("grasp", "train") if n not in NO_CLIP]
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"--objects {text!r}: give comma-separated grasp train objects, or all")
+    for n in names:  # every name checked before any work: a test object is refused up front
+        check_train_object(n)
+        if n in NO_CLIP:
+            raise ValueError(f"--objects {n}: {NO_CLIP[n]}")
+    return names
+
+
+def run(argv=None):
+    args = parse(sys.argv[1:] if argv is None else argv)
+    names = objects(args.objects)
+    if args.clip is not None and len(names) != 1:
+        raise ValueError("--clip takes a single --objects name")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file; give a folder")
+
+    from dexrep_warp.demos.io import save_demo
+    from dexrep_warp.demos.myodm import MyoHandKinematics
+    from dexrep_warp.demos.pipeline import make_object_demo, summary
+    from dexrep_warp.demos.retarget import AdroitRetargeter
+
+    retargeter = AdroitRetargeter(**({} if args.smooth is None else {"smooth": args.smooth}))
+    kinematics = MyoHandKinematics()
+    rows, frames = [], {"keypoint": [], "wrist": [], "finger": [], "object": [], "penetration": [], "step": []}
+    print(f"{len(names)} object(s) -> {out}/ (hand scale k = {retargeter.scale:.3f})")
+    for name in names:
+        t0 = time.time()
+        demo, result, info = make_object_demo(
+            name,
+            clip=args.clip,
+            lift_height=args.lift_height,
+            approach_distance=args.approach,
+            max_frames=args.max_frames,
+            retargeter=retargeter,
+            kinematics=kinematics,
+        )
+        path = save_demo(out / f"{name}.npz", demo, result, info)
+        row = summary(demo, result) | {"file": path.name, "seconds": time.time() - t0}
+        rows.append(row)
+        for key, values in (
+            ("keypoint", result.keypoint_error),
+            ("wrist", result.vector_error[:, 0]),
+            ("finger", result.vector_error[:, 1]),
+            ("object", result.vector_error[:, 2]),
+            ("penetration", result.penetration.max(axis=1)),
+        ):
+            frames[key].extend((1e3 * values).tolist())
+        frames["step"].extend(np.abs(np.diff(result.q, axis=0)).max(axis=1).tolist())
+        print(
+            f"{name:14s} {demo.clip:22s} {len(demo.frames):3d} frames, medians: keypoints"
+            f" {row['keypoint_error_mm_median']:5.1f}, vectors wrist {row['wrist_vector_error_mm_median']:5.1f}"
+            f" finger {row['finger_vector_error_mm_median']:5.1f}"
+            f" object {row['object_vector_error_mm_median']:5.1f} mm;"
+            f" penetration max {row['penetration_mm_max']:4.1f} mm, step max {row['max_joint_step']:.3f}"
+            f" (yaw {row['placement']['yaw_deg']:+.0f} deg, {row['seconds']:.0f} s)",
+            flush=True,
+        )
+    stats = {
+        key: {
+            "median": float(np.median(v)),
+            "p90": float(np.percentile(v, 90)),
+            "max": float(np.max(v)),
+        }
+        for key, v in frames.items()
+    }
+    report = {"objects": rows, "per_frame": stats, "frames": len(frames["keypoint"]), "settings": vars(args)}
+    (out / "summary.json").write_text(json.dumps(report, indent=1) + "\n")
+    print(f"{len(rows)} demo(s), {len(frames['keypoint'])} frames; per frame (median / p90 / max):")
+    for key, unit in (
+        ("keypoint", "mm"),
+        ("wrist", "mm"),
+        ("finger", "mm"),
+        ("object", "mm"),
+        ("penetration", "mm"),
+        ("step", "rad or m"),
+    ):
+        s = stats[key]
+        print(f"  {key:12s} {s['median']:7.3f} / {s['p90']:7.3f} / {s['max']:7.3f} {unit}")
+    return report
+
+
+def main(argv=None):
+    return checked_main(PROG, run, argv)
+
+
+if __name__ == "__main__":
+    main()
