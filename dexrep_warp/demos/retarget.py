@@ -303,7 +303,10 @@ class AdroitRetargeter:
                 x, y = x0 + dx, y0 + dy
                 tried.append((self.placement_cost(demo.placed(yaw, x, y)), yaw, x, y))
             best = min(tried)
-        _, yaw, x, y = best
+        # near-ties are common (the arm's own joints absorb a small turn): among the candidates within 0.1 % of the
+        # best, the one closest to the clip's own placement
+        low = min(tried)[0]
+        _, yaw, x, y = min((c for c in tried if c[0] <= low * 1.001), key=lambda c: (abs(c[1]), abs(c[2]) + abs(c[3])))
         return demo.placed(yaw, x, y), tried
 
     def _planes_at(self, demo: HumanDemo, q: np.ndarray, t: int):
