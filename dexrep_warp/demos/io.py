@@ -18,7 +18,8 @@ FRAME = (
     "object_pose: the object frame's pose in that world per frame, position (m) and quaternion (w, x, y, z); the "
     "object frame is assets_usd/objects/grab/<object>.usdc's (the GRAB mesh's bounding-box centre); keypoints are in "
     "the object frame; 50 Hz, frame 0 is the first frame at which the human hand is within approach_distance of the "
-    "object, the last the first at which the object is lift_height above its rest height"
+    "object (or the first of the last max_frames), the last the first at which the object is lift_height above its "
+    "rest height"
 )
 # name -> (shape with T for the frames, dtype kind)
 ARRAYS = {

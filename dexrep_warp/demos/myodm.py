@@ -305,6 +305,8 @@ def load_human_demo(
         np.isfinite(approach_distance) and approach_distance > 0
     ):
         raise ValueError(f"lift_height {lift_height} / approach_distance {approach_distance}: give positive metres")
+    if max_frames is not None and (isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 2):
+        raise ValueError(f"max_frames {max_frames}: give a whole number >= 2 (or None for the whole crop)")
     raw = read_clip(clip)
     obj = object_mesh(raw.object)
     pose = raw.object_pose.copy()
@@ -328,7 +330,9 @@ def load_human_demo(
     lift = int(above[0])
     dist, _, _ = obj.signed_distance(kp[: lift + 1].reshape(-1, 3))
     near = np.nonzero(dist.reshape(lift + 1, -1).min(axis=1) <= approach_distance)[0]
-    approach = int(near[0])  # the lift frame itself holds the object, so there is one
+    if len(near) == 0:
+        raise ValueError(f"clip {clip}: the hand is never within {approach_distance} m of the object by the lift")
+    approach = int(near[0])
     start = approach if max_frames is None else max(approach, lift + 1 - int(max_frames))
     frames = np.arange(start, lift + 1)
     tips = kp[frames][:, TIP_INDEX]
