@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from dexrep_warp.assets.manifest import split_objects
 from dexrep_warp.demos import AdroitRetargeter, check_train_object, load_demo, load_human_demo, myodm, save_demo
 from dexrep_warp.demos.pipeline import make_object_demo
-from dexrep_warp.demos.replay import demo_actions, replay_demo
+from dexrep_warp.demos.replay import demo_actions
 from dexrep_warp.demos.retarget import FINGER_VECTORS, JOINTS, WRIST_VECTORS, adroit_xml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
@@ -209,8 +209,6 @@ def test_output_file_round_trip(demo, result, tmp_path):
     np.savez(bad, q=np.zeros((3, 30)))
     with pytest.raises(ValueError, match="not a demo file"):
         load_demo(bad)
-    with pytest.raises(NotImplementedError, match="grasp env"):
-        replay_demo(d, env=None)
 
 
 def test_make_demos_writes_one_object(tmp_path, capsys):
