@@ -1,0 +1,394 @@
+"""Batched depth cameras on MuJoCo Warp's ray casting, and DexRep from the partial clouds they see.
+
+:class:`DepthCameras` renders C pinhole depth cameras in each of E envs: one ray per pixel cast by
+``mujoco_warp.rays`` against every geom of the env's world (the hand's colliders, the object's convex parts, table and
+floor), so the hand occludes the object and each world sees its own object (per-world ``geom_dataid``, as
+``HandObjectScene`` re-draws objects). The geoms' poses come from the simulator's body poses. Outputs, all device
+arrays written in place without host syncs (after the first call, which checks its inputs):
+
+* ``depth`` (E, C, H, W) float32: z along the optical axis, in metres; 0 where nothing is hit between near and far.
+* ``segmentation`` (E, C, H, W) int32: 1 the object, 0 anything else (hand, table, floor), -1 nothing.
+* ``clouds``: a :class:`WorldClouds` with the object pixels of all of an env's cameras -- world-frame points and unit
+  surface normals facing the camera, at most ``max_points`` per env (``clouds.slot_count``; more object pixels than
+  that are subsampled by an even stride over the pixel order: deterministic).
+* ``point_pixel`` (E, max_points) int32: the ray (``(c * H + v) * W + u``) each cloud point came from, -1 in padding.
+
+Optional Gaussian depth noise (``noise_sigma``, default 2 mm as in the paper) moves each point along its ray; it is
+drawn from a seeded generator, fresh at every capture.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from dexrep_warp.arrays import as_warp
+from dexrep_warp.clouds import WorldClouds
+from dexrep_warp.kernels import camera as CK
+
+SEG_NONE, SEG_OTHER, SEG_OBJECT = -1, 0, 1
+# MuJoCo Warp's geom-group mask (its vec6); all -1: every group
+_ALL_GROUPS = wp.types.vector(length=6, dtype=wp.float32)(-1.0, -1.0, -1.0, -1.0, -1.0, -1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraSpec:
+    """Pinhole intrinsics of one camera: focal lengths and principal point in pixels, image size, clip distances.
+
+    OpenCV's conventions: the camera looks along its +z, +x is the image's right and +y its down; pixel (u, v) is
+    column u, row v, its centre at (u, v), so a centred principal point is ((width - 1) / 2, (height - 1) / 2).
+    ``near`` and ``far`` bound the depth (z) that is seen, in metres: nearer geometry is clipped, farther is nothing.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    near: float = 0.01
+    far: float = 2.0
+
+    def __post_init__(self):
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1):
+                raise ValueError(f"CameraSpec: {name} must be a positive int (pixels), got {value!r}")
+        for name in ("fx", "fy"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"CameraSpec: {name} must be a positive, finite focal length in pixels, got {value!r}")
+        for name in ("cx", "cy"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)):
+                raise ValueError(f"CameraSpec: {name} must be a finite principal point coordinate, got {value!r}")
+        near, far = self.near, self.far
+        finite = all(isinstance(x, (int, float, np.floating)) and math.isfinite(x) for x in (near, far))
+        if not (finite and 0 < near < far):
+            raise ValueError(f"CameraSpec: need finite 0 < near < far (metres), got near={near!r}, far={far!r}")
+
+    @classmethod
+    def from_fov(cls, width: int, height: int, fovy_deg: float, near: float = 0.01, far: float = 2.0) -> CameraSpec:
+        """Square pixels, a centred principal point and a vertical field of view of ``fovy_deg`` degrees."""
+        if not (math.isfinite(fovy_deg) and 0 < fovy_deg < 180):
+            raise ValueError(f"CameraSpec.from_fov: fovy_deg must lie in (0, 180), got {fovy_deg!r}")
+        f = 0.5 * height / math.tan(math.radians(fovy_deg) / 2)
+        return cls(width, height, f, f, (width - 1) / 2, (height - 1) / 2, near, far)
+
+    def directions(self) -> np.ndarray:
+        """(height * width, 3) unit rays of the pixels in the camera frame, row-major (pixel v * width + u)."""
+        v, u = np.meshgrid(np.arange(self.height), np.arange(self.width), indexing="ij")
+        d = np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u, dtype=np.float64)], -1)
+        return (d / np.linalg.norm(d, axis=-1, keepdims=True)).reshape(-1, 3)
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """A camera pose (x, y, z, qx, qy, qz, qw) at ``eye`` whose optical axis (+z) points at ``target``, with the
+    image's up (-y) as close to ``up`` as it can be (another axis when the view is along ``up``)."""
+    eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    forward = target - eye
+    if not (np.isfinite(forward).all() and np.linalg.norm(forward) > 0):
+        raise ValueError(f"look_at: eye {eye.tolist()} and target {target.tolist()} must be finite and distinct")
+    z = forward / np.linalg.norm(forward)
+    x = np.zeros(3)
+    for candidate in (up, (0.0, 1.0, 0.0), (1.0, 0.0, 0.0)):
+        x = np.cross(z, np.asarray(candidate, dtype=np.float64))
+        if np.linalg.norm(x) > 1e-6:
+            break
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    from scipy.spatial.transform import Rotation
+
+    return np.concatenate([eye, Rotation.from_matrix(np.stack([x, y, z], axis=1)).as_quat()])
+
+
+def _check_poses(poses: np.ndarray, what: str) -> None:
+    if not np.isfinite(poses).all():
+        raise ValueError(f"{what}: camera poses have non-finite entries")
+    if (np.linalg.norm(poses[..., 3:7], axis=-1) < 1e-12).any():
+        raise ValueError(f"{what}: camera poses have zero-length quaternions; pass (x, y, z, qx, qy, qz, qw)")
+
+
+@dataclasses.dataclass
+class _RayData:
+    """The part of a MuJoCo Warp ``Data`` that ``mujoco_warp.rays`` reads: the worlds and the geoms' poses (here
+    computed from the simulator's body poses, not MuJoCo Warp's own, which lag a substep and miss resets)."""
+
+    nworld: int
+    geom_xpos: wp.array
+    geom_xmat: wp.array
+
+
+class DepthCameras:
+    """C pinhole depth cameras in each of E envs, cast against a MuJoCo Warp model's geoms (see the module doc).
+
+    Args:
+        model: the ``mujoco_warp.Model`` of the envs' worlds (per-world rows, e.g. ``solver.mjw_model``, whose
+            per-world ``geom_dataid``/``geom_size``/``geom_pos``/``geom_quat`` say which object each world holds).
+        num_envs: E, the model's worlds.
+        num_bodies: B, the second axis of the ``body_q`` that :meth:`capture` takes.
+        body_column: (nbody,) for each MuJoCo body the column of ``body_q`` holding its pose; -1 for static bodies
+            (the world body), whose geoms stay at their model poses.
+        object_bodies: the MuJoCo bodies whose pixels are the object (segmentation 1, the cloud).
+        cameras: one :class:`CameraSpec` or one per camera (all of the same width and height).
+        poses: camera poses in the world (OpenCV camera frame, see CameraSpec): (C, 7) for every env or (E, C, 7),
+            (x, y, z, qx, qy, qz, qw); :meth:`set_poses` changes them.
+        max_points: the cloud's capacity per env.
+        noise_sigma: standard deviation of the Gaussian depth noise, metres (0: none).
+        seed: the noise generator's seed.
+        cell_size: hash-grid cell of the WorldClouds (None: no grid, for DexRep's "scan" search, the default).
+        include_static: whether rays hit geoms of static bodies (table, floor).
+        bvh_model: the host ``mujoco.MjModel`` the model was made from, to cast through MuJoCo Warp's bounding-volume
+            hierarchies (``create_render_context``: a BVH per mesh and one over every world's geoms, refit at every
+            capture) instead of testing every geom and, for a mesh whose box the ray crosses, every face. None (the
+            default): the brute-force cast. Both give the same images (the BVH cast skips back faces of meshes).
+    """
+
+    def __init__(
+        self,
+        model,
+        num_envs: int,
+        num_bodies: int,
+        body_column: Sequence[int],
+        object_bodies: Sequence[int],
+        cameras: CameraSpec | Sequence[CameraSpec],
+        poses,
+        max_points: int,
+        noise_sigma: float = 0.002,
+        seed: int = 0,
+        cell_size: float | None = None,
+        include_static: bool = True,
+        bvh_model=None,
+    ):
+        what = "DepthCameras"
+        specs = [cameras] if isinstance(cameras, CameraSpec) else list(cameras)
+        if not specs or not all(isinstance(s, CameraSpec) for s in specs):
+            raise ValueError(f"{what}: cameras must be a CameraSpec or a non-empty sequence of them")
+        if len({(s.width, s.height) for s in specs}) != 1:
+            sizes = [(s.width, s.height) for s in specs]
+            raise ValueError(f"{what}: every camera needs the same width and height, got {sizes}")
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"{what}: num_envs must be a positive int, got {num_envs!r}")
+        if not (isinstance(max_points, int) and max_points >= 1):
+            raise ValueError(f"{what}: max_points must be a positive int, got {max_points!r}")
+        if not (math.isfinite(noise_sigma) and noise_sigma >= 0):
+            raise ValueError(f"{what}: noise_sigma must be a finite standard deviation >= 0 (m), got {noise_sigma!r}")
+        body_column = np.asarray(body_column, dtype=np.int64).reshape(-1)
+        if body_column.shape[0] != model.nbody:
+            raise ValueError(f"{what}: body_column has {body_column.shape[0]} entries, the model {model.nbody} bodies")
+        if body_column.min() < -1 or body_column.max() >= num_bodies:
+            raise ValueError(f"{what}: body_column entries must lie in [-1, {num_bodies}), got "
+                             f"[{body_column.min()}, {body_column.max()}]")  # fmt: skip
+        object_bodies = np.asarray(list(object_bodies), dtype=np.int64)
+        if object_bodies.size == 0 or object_bodies.min() < 0 or object_bodies.max() >= model.nbody:
+            raise ValueError(f"{what}: object_bodies must be MuJoCo body ids in [0, {model.nbody}), got "
+                             f"{object_bodies.tolist()}")  # fmt: skip
+        for name in ("geom_dataid", "geom_size", "geom_pos", "geom_quat", "geom_rgba", "geom_matid"):
+            rows = getattr(model, name).shape[0]
+            if rows not in (1, num_envs):
+                raise ValueError(f"{what}: model.{name} has rows for {rows} worlds; num_envs is {num_envs}")
+        C, H, W = len(specs), specs[0].height, specs[0].width
+        rays = C * H * W
+        if num_envs * rays >= 2**31:
+            raise ValueError(f"{what}: {num_envs} envs x {rays} pixels exceed 2^31 rays; use fewer envs or pixels")
+
+        self.model = model
+        self.device = model.geom_type.device
+        self.num_envs, self.num_cameras, self.height, self.width = num_envs, C, H, W
+        self.num_bodies = num_bodies
+        self.cameras = specs
+        self.max_points = max_points
+        self.noise_sigma = float(noise_sigma)
+        self.seed = int(seed)
+        self.include_static = bool(include_static)
+        self.rays_per_env = rays
+        E, G, dev = num_envs, model.ngeom, self.device
+        self.body_column = wp.array(body_column.astype(np.int32), dtype=wp.int32, device=dev)
+        is_object = np.zeros(model.nbody, dtype=np.int32)
+        is_object[object_bodies] = 1
+        self.body_is_object = wp.array(is_object, dtype=wp.int32, device=dev)
+        directions = np.stack([s.directions() for s in specs]).astype(np.float32)
+        self._direction = wp.array(directions, dtype=wp.vec3, device=dev)  # (C, H * W)
+        self._near = wp.array(np.array([s.near for s in specs], dtype=np.float32), dtype=wp.float32, device=dev)
+        self._far = wp.array(np.array([s.far for s in specs], dtype=np.float32), dtype=wp.float32, device=dev)
+        self.poses = wp.zeros((E, C), dtype=wp.transform, device=dev)
+        self.set_poses(poses)
+
+        self._geom_xpos = wp.zeros((E, G), dtype=wp.vec3, device=dev)
+        self._geom_xmat = wp.zeros((E, G), dtype=wp.mat33, device=dev)
+        self._ray_data = _RayData(E, self._geom_xpos, self._geom_xmat)
+        self._ray_origin = wp.zeros((E, rays), dtype=wp.vec3, device=dev)
+        self._ray_direction = wp.zeros((E, rays), dtype=wp.vec3, device=dev)
+        self._body_exclude = wp.full(rays, -1, dtype=wp.int32, device=dev)
+        self.hit_distance = wp.zeros((E, rays), dtype=wp.float32, device=dev)  # from the near plane, -1: none
+        self.hit_geom = wp.zeros((E, rays), dtype=wp.int32, device=dev)  # MuJoCo geom id, -1: none (before far)
+        self._hit_normal = wp.zeros((E, rays), dtype=wp.vec3, device=dev)
+        self.depth = wp.zeros((E, C, H, W), dtype=wp.float32, device=dev)
+        self.segmentation = wp.zeros((E, C, H, W), dtype=wp.int32, device=dev)
+        self._object_flag = wp.zeros(E * rays, dtype=wp.int32, device=dev)
+        self._object_rank = wp.zeros(E * rays, dtype=wp.int32, device=dev)
+        temp = wp.utils.array_scan_temp_storage_size(E * rays, wp.int32, device=dev)
+        self._scan_temp = wp.empty(temp, dtype=wp.uint8, device=dev) if temp else None  # GPU only: capturable
+        self.object_pixels = wp.zeros(E, dtype=wp.int32, device=dev)  # before the capacity
+        self._counts = wp.zeros(E, dtype=wp.int32, device=dev)
+        self.points = wp.zeros((E, max_points), dtype=wp.vec3, device=dev)
+        self.normals = wp.zeros((E, max_points), dtype=wp.vec3, device=dev)
+        self.point_pixel = wp.full((E, max_points), -1, dtype=wp.int32, device=dev)
+        self.clouds = WorldClouds(E, max_points, cell_size, device=dev)
+        self._step = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._checked_body_q = False
+        self._render_context = None
+        if bvh_model is not None:
+            import mujoco_warp as mjw
+
+            nmesh = model.mesh_vertadr.shape[0]
+            if bvh_model.ngeom != G or bvh_model.nmesh != nmesh:
+                raise ValueError(f"{what}: bvh_model has {bvh_model.ngeom} geoms and {bvh_model.nmesh} meshes, the "
+                                 f"model {G} and {nmesh}; pass the MjModel the model was made from")  # fmt: skip
+            with wp.ScopedDevice(dev):  # every geom group: the hand's colliders are in group 4 or 1
+                self._render_context = mjw.create_render_context(
+                    bvh_model, nworld=E, cam_active=[], use_textures=False, enabled_geom_groups=list(range(6))
+                )
+
+    # ------------------------------------------------------------------ construction from a scene
+    @classmethod
+    def from_scene(cls, scene, cameras, poses, max_points: int, **kwargs) -> DepthCameras:
+        """Cameras in a :class:`~dexrep_warp.tasks.scene.HandObjectScene`: its MuJoCo Warp model, its ``body_q``
+        columns (:meth:`capture` takes ``scene.body_q``) and its object body. ``kwargs`` go to the constructor, but
+        ``bvh=True`` for ``bvh_model=scene.solver.mj_model``."""
+        solver, E, B = scene.solver, scene.num_envs, scene.bodies_per_world
+        newton = solver.mjc_body_to_newton.numpy().astype(np.int64)  # (worlds, MuJoCo bodies) -> Newton body
+        local = np.where(newton >= 0, newton - np.arange(newton.shape[0])[:, None] * B, -1)
+        if not (local == local[:1]).all():
+            raise ValueError("DepthCameras.from_scene: the worlds' MuJoCo bodies map to different body columns")
+        column = local[0]
+        (obj,) = np.flatnonzero(column == scene.object_body)
+        if kwargs.pop("bvh", False):
+            kwargs["bvh_model"] = solver.mj_model
+        return cls(solver.mjw_model, E, B, column, [int(obj)], cameras, poses, max_points, **kwargs)
+
+    # ------------------------------------------------------------------ inputs
+    def set_poses(self, poses) -> None:
+        """Camera poses in the world: (C, 7) for every env (or (7,) for one camera) or (E, C, 7) numpy (checked), or
+        an (E, C) wp.array of transforms / (E, C, 7) float32 tensor on the device (copied without a check: a
+        non-finite pose sees nothing)."""
+        E, C = self.num_envs, self.num_cameras
+        if isinstance(poses, wp.array) or type(poses).__module__.startswith("torch"):
+            self.poses.assign(as_warp(poses, wp.transform, (E, C), "DepthCameras poses", self.device))
+            return
+        p = np.asarray(poses, dtype=np.float64)
+        if p.shape == (7,) and C == 1:
+            p = p[None]
+        if p.shape == (C, 7):
+            p = np.broadcast_to(p, (E, C, 7))
+        if p.shape != (E, C, 7):
+            raise ValueError(f"DepthCameras: poses must be ({C}, 7) or ({E}, {C}, 7), got {p.shape}")
+        _check_poses(p, "DepthCameras")
+        self.poses.assign(wp.array(np.ascontiguousarray(p, dtype=np.float32), dtype=wp.transform, device=self.device))
+
+    def reseed(self, seed: int) -> None:
+        """Restart the noise generator: the next captures draw what captures from a fresh object with ``seed`` do."""
+        self.seed = int(seed)
+        self._step.zero_()
+
+    # ------------------------------------------------------------------ the step
+    def capture(self, body_q) -> WorldClouds:
+        """Render every camera of every env at the bodies' poses ``body_q`` ((E, B) transforms, Newton's flat
+        (E * B,) body_q, or an (E, B, 7) float32 tensor such as ``scene.body_q``) and fill depth, segmentation, the
+        packed object cloud and ``clouds`` (rebuilt by WorldClouds.update). Launches only after the first call."""
+        import mujoco_warp as mjw
+
+        E, dev = self.num_envs, self.device
+        if isinstance(body_q, wp.array) and body_q.ndim == 1 and body_q.shape[0] == E * self.num_bodies:
+            body_q = body_q.reshape((E, self.num_bodies))
+        body_q = as_warp(body_q, wp.transform, (E, self.num_bodies), "DepthCameras.capture body_q", dev)
+        if not self._checked_body_q:  # one host copy, on the first call only
+            host = body_q.numpy()
+            if not np.isfinite(host).all():
+                raise ValueError("DepthCameras.capture: body_q has non-finite poses; check the state before the call")
+            if (np.linalg.norm(host[..., 3:7], axis=-1) < 1e-12).any():
+                raise ValueError("DepthCameras.capture: body_q has zero-length quaternions")
+            self._checked_body_q = True
+        m = self.model
+        wp.launch(CK.geom_poses_kernel, dim=(E, m.ngeom),
+                  inputs=[body_q, self.body_column, m.geom_bodyid, m.geom_pos, m.geom_quat],
+                  outputs=[self._geom_xpos, self._geom_xmat], device=dev)  # fmt: skip
+        wp.launch(CK.camera_rays_kernel, dim=(E, self.rays_per_env), inputs=[self.poses, self._direction, self._near],
+                  outputs=[self._ray_origin, self._ray_direction], device=dev)  # fmt: skip
+        rc = self._render_context
+        if rc is not None:
+            mjw.refit_bvh(m, self._ray_data, rc)  # the scene BVH's boxes at this step's geom poses and meshes
+        mjw.rays(m, self._ray_data, self._ray_origin, self._ray_direction, _ALL_GROUPS, self.include_static,
+                 self._body_exclude, self.hit_distance, self.hit_geom, self._hit_normal, rc)  # fmt: skip
+        wp.launch(
+            CK.depth_image_kernel,
+            dim=self.depth.shape,
+            inputs=[self.hit_distance, self.hit_geom, self._direction, self._near, self._far, m.geom_bodyid,
+                    self.body_is_object, self.noise_sigma, self.seed, self._step],
+            outputs=[self.depth, self.segmentation, self._object_flag],
+            device=dev,
+        )  # fmt: skip
+        wp.utils.array_scan(self._object_flag, self._object_rank, inclusive=False, temp_storage=self._scan_temp)
+        wp.launch(CK.object_counts_kernel, dim=E,
+                  inputs=[self._object_flag, self._object_rank, self.rays_per_env, self.max_points],
+                  outputs=[self.object_pixels, self._counts], device=dev)  # fmt: skip
+        wp.launch(
+            CK.compact_object_points_kernel,
+            dim=(E, self.rays_per_env),
+            inputs=[self._object_flag, self._object_rank, self.object_pixels, self.depth, self._hit_normal, self.poses,
+                    self._direction],
+            outputs=[self.points, self.normals, self.point_pixel],
+            device=dev,
+        )  # fmt: skip
+        wp.launch(CK.pad_cloud_kernel, dim=(E, self.max_points), inputs=[self._counts],
+                  outputs=[self.points, self.normals, self.point_pixel], device=dev)  # fmt: skip
+        self.clouds.update(self.points, self.normals, self._counts)
+        wp.launch(CK.advance_step_kernel, dim=1, inputs=[self._step], device=dev)
+        return self.clouds
+
+    @property
+    def counts(self) -> wp.array:
+        """(E,) int32: the cloud points of each env (min(object pixels, max_points))."""
+        return self._counts
+
+
+# ---------------------------------------------------------------------------------------------- images
+def depth_to_image(depth: np.ndarray) -> np.ndarray:
+    """An (H, W) depth image as uint8 for a look: the nearest seen pixel 255, the farthest 1, nothing (0) black."""
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(depth) & (depth > 0)
+    out = np.zeros(depth.shape, dtype=np.uint8)
+    if valid.any():
+        lo, hi = depth[valid].min(), depth[valid].max()
+        scaled = (hi - depth[valid]) / (hi - lo) if hi > lo else np.ones(int(valid.sum()))
+        out[valid] = np.round(1 + 254 * scaled).astype(np.uint8)
+    return out
+
+
+def save_depth_pngs(depth, folder, envs: Sequence[int] | None = None, prefix: str = "depth") -> list[Path]:
+    """Write each env's and camera's depth image (``DepthCameras.depth``, or any (E, C, H, W) array) as an 8-bit
+    grayscale PNG normalised per image (:func:`depth_to_image`): ``<folder>/<prefix>_env<e>_cam<c>.png``. Returns
+    the paths. Reads the device (a host copy): for a look, not for every step."""
+    from PIL import Image
+
+    if isinstance(depth, wp.array):
+        depth = depth.numpy()
+    elif type(depth).__module__.startswith("torch"):
+        depth = depth.detach().cpu().numpy()
+    depth = np.asarray(depth)
+    if depth.ndim != 4:
+        raise ValueError(f"save_depth_pngs: need (E, C, H, W) depth images, got shape {depth.shape}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for e in range(depth.shape[0]) if envs is None else envs:
+        for c in range(depth.shape[1]):
+            path = folder / f"{prefix}_env{e}_cam{c}.png"
+            Image.fromarray(depth_to_image(depth[e, c])).save(path)
+            paths.append(path)
+    return paths
