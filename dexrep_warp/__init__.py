@@ -1,6 +1,6 @@
 """dexrep-warp: DexRep hand-object features on the GPU with NVIDIA Warp, for Newton dexterous-hand envs."""
 
-from dexrep_warp.camera import CameraSpec, DepthCameras, look_at
+from dexrep_warp.camera import CameraDexRep, CameraSpec, DepthCameras, look_at
 from dexrep_warp.clouds import ObjectClouds, WorldClouds, sample_surface
 from dexrep_warp.config import DexRepConfig, HandSpec, Keypoint
 from dexrep_warp.features import DexRepExtractor, resolve_links
@@ -11,6 +11,7 @@ __version__ = "0.2.0"
 
 __all__ = [
     "SHADOW_HAND",
+    "CameraDexRep",
     "CameraSpec",
     "DepthCameras",
     "DexRepConfig",

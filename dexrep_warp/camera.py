@@ -15,6 +15,10 @@ arrays written in place without host syncs (after the first call, which checks i
 
 Optional Gaussian depth noise (``noise_sigma``, default 2 mm as in the paper) moves each point along its ray; it is
 drawn from a seeded generator, fresh at every capture.
+
+:class:`CameraDexRep` runs capture -> WorldClouds -> :meth:`DexRepExtractor.compute` (the per-step path: the search
+reads this step's cloud) and gathers Local-Geo from the full-cloud cache by the full-cloud point nearest to each
+keypoint's nearest partial point. Recomputing Local-Geo from the partial cloud itself is not implemented.
 """
 
 from __future__ import annotations
@@ -28,8 +32,11 @@ import numpy as np
 import warp as wp
 
 from dexrep_warp.arrays import as_warp
-from dexrep_warp.clouds import WorldClouds
+from dexrep_warp.clouds import ObjectClouds, WorldClouds
+from dexrep_warp.config import HandSpec
+from dexrep_warp.features import DexRepExtractor
 from dexrep_warp.kernels import camera as CK
+from dexrep_warp.kernels import dexrep as K
 
 SEG_NONE, SEG_OTHER, SEG_OBJECT = -1, 0, 1
 # MuJoCo Warp's geom-group mask (its vec6); all -1: every group
@@ -355,6 +362,135 @@ class DepthCameras:
     def counts(self) -> wp.array:
         """(E,) int32: the cloud points of each env (min(object pixels, max_points))."""
         return self._counts
+
+
+class CameraDexRep:
+    """DexRep of one hand from what the cameras see: :meth:`DepthCameras.capture` -> WorldClouds ->
+    :meth:`DexRepExtractor.compute` every step, Local-Geo from the object's full-cloud cache.
+
+    Args:
+        cameras: the :class:`DepthCameras` (their ``clouds`` are the extractor's).
+        hand: the hand's keypoints, anchor and feature parameters.
+        body_names: one env's body names in ``body_q``'s order (for a scene with several hands, the hand's
+            ``SceneHand.world_body_names``).
+        object_clouds: the full object clouds (object frames, as the env's ``ObjectClouds``), needed by
+            :meth:`gather_local_geo`.
+
+    Local-Geo: each keypoint's nearest partial-cloud point is mapped to the nearest point of the object's full
+    cloud (in the object frame, by a linear scan) and that point's cached feature row is gathered -- the features of a
+    clean, complete cloud at the place the camera saw. Recomputing the features from the partial cloud itself (the
+    encoder on each env's noisy partial cloud every step) is not implemented.
+    """
+
+    def __init__(
+        self,
+        cameras: DepthCameras,
+        hand: HandSpec,
+        body_names: Sequence[str],
+        object_clouds: ObjectClouds | None = None,
+        scan_splits: int | None = None,
+        occupancy_kernel: str = "auto",
+    ):
+        if not isinstance(cameras, DepthCameras):
+            raise ValueError(f"CameraDexRep: cameras must be DepthCameras, got {type(cameras).__name__}")
+        if object_clouds is not None and not isinstance(object_clouds, ObjectClouds):
+            raise ValueError(f"CameraDexRep: object_clouds must be ObjectClouds, got {type(object_clouds).__name__}")
+        self.cameras = cameras
+        self.object_clouds = object_clouds
+        self.extractor = DexRepExtractor(hand, body_names, cameras.clouds, cameras.num_envs, scan_splits=scan_splits,
+                                         occupancy_kernel=occupancy_kernel)  # fmt: skip
+        self.num_envs, self.device = cameras.num_envs, cameras.device
+        n = self.extractor.num_keypoints
+        self.nearest_full = wp.full((self.num_envs, n), -1, dtype=wp.int32, device=self.device)
+        self.local_geo: wp.array | None = None
+        self._checked_ids = False
+        self._env = None
+
+    # outputs of the extractor, for convenience
+    surface = property(lambda self: self.extractor.surface)
+    occupancy = property(lambda self: self.extractor.occupancy)
+    nearest_index = property(lambda self: self.extractor.nearest_index)
+    keypoints = property(lambda self: self.extractor.keypoints)
+
+    def compute(self, body_q, object_pose=None, object_id=None, point_features=None) -> None:
+        """Capture, then Surface and Occupancy from this step's partial clouds; with ``point_features`` also
+        Local-Geo (:meth:`gather_local_geo`, which needs ``object_pose`` and ``object_id``)."""
+        self.cameras.capture(body_q)
+        self.extractor.compute(body_q)
+        if point_features is not None:
+            self.gather_local_geo(point_features, object_pose, object_id)
+
+    def gather_local_geo(self, point_features, object_pose, object_id) -> wp.array:
+        """Fill and return local_geo (E, D n) from the full-cloud feature cache ``point_features`` ((points, D)
+        float32, one row per point of ``object_clouds`` in its order, e.g. ``LocalGeoFeatures(mode="cached")()``):
+        each keypoint's nearest partial point -> the nearest full-cloud point of the env's object (``object_pose``
+        (E,) transforms, ``object_id`` (E,) int32) -> its row; zeros where the keypoint has no partial point within
+        sigma_max. Uses the indices of the last :meth:`compute`."""
+        c = self.object_clouds
+        what = "CameraDexRep.gather_local_geo"
+        if c is None:
+            raise ValueError(f"{what}: build CameraDexRep with object_clouds (the full clouds) for Local-Geo")
+        shape = tuple(point_features.shape)
+        if len(shape) != 2 or shape[0] != c.num_points:
+            raise ValueError(f"{what}: point_features need one row per full-cloud point ({c.num_points}, D), got "
+                             f"{shape}")  # fmt: skip
+        E, n, dev = self.num_envs, self.extractor.num_keypoints, self.device
+        features = as_warp(point_features, wp.float32, shape, f"{what} point_features", dev)
+        object_pose = as_warp(object_pose, wp.transform, (E,), f"{what} object_pose", dev)
+        object_id = as_warp(object_id, wp.int32, (E,), f"{what} object_id", dev)
+        if not self._checked_ids:  # one host copy, on the first call only
+            ids, poses = object_id.numpy(), object_pose.numpy()
+            if ids.min() < 0 or ids.max() >= c.num_clouds:
+                raise ValueError(f"{what}: object_id must lie in [0, {c.num_clouds}), got [{ids.min()}, {ids.max()}]")
+            if not np.isfinite(poses).all():
+                raise ValueError(f"{what}: object_pose has non-finite entries")
+            self._checked_ids = True
+        D = shape[1]
+        if self.local_geo is None or self.local_geo.shape[1] != D * n:
+            self.local_geo = wp.zeros((E, D * n), dtype=wp.float32, device=dev)
+        w = self.cameras.clouds
+        wp.launch(CK.full_cloud_nearest_kernel, dim=(E, n),
+                  inputs=[self.extractor.nearest_index, w.points, w.slot_start, c.points, c.slot_start, c.slot_count,
+                          object_id, object_pose],
+                  outputs=[self.nearest_full], device=dev)  # fmt: skip
+        wp.launch(K.gather_local_geo_kernel, dim=(E, n, D),
+                  inputs=[features, 0, c.slot_start, object_id, self.nearest_full], outputs=[self.local_geo],
+                  device=dev)  # fmt: skip
+        return self.local_geo
+
+    # ------------------------------------------------------------------ on a HandEnv
+    @classmethod
+    def from_env(cls, env, cameras, poses, max_points: int = 1024, hand: str | None = None, **kwargs) -> CameraDexRep:
+        """Cameras on a :class:`~dexrep_warp.tasks.hand_env.HandEnv`'s scene and DexRep of one of its hands (default:
+        the first) with the env's DexRep parameters; Local-Geo from the env's feature cache when the env keeps one
+        (``localgeo_mode="cached"``). ``kwargs`` go to :class:`DepthCameras`; :meth:`compute_env` runs a step."""
+        sc = env.scene
+        names = [h.name for h in sc.hands]
+        name = names[0] if hand is None else hand
+        if name not in names:
+            raise ValueError(f"CameraDexRep.from_env: no hand {name!r} in the scene (hands: {names})")
+        h = sc.hands[names.index(name)]
+        rig = DepthCameras.from_scene(sc, cameras, poses, max_points, **kwargs)
+        out = cls(rig, h.cfg.dexrep.with_config(env.cfg.dexrep), h.world_body_names(sc.bodies_per_world), env.clouds)
+        out._env = env
+        return out
+
+    def compute_env(self) -> dict:
+        """One step on the env of :meth:`from_env`: its observation groups from the cameras, as torch tensors that
+        are views of the outputs -- ``dexrep`` (E, 4n + R^3): Surface and Occupancy; ``localgeo`` (E, 64 n) when the
+        env caches Local-Geo features."""
+        if self._env is None:
+            raise ValueError("CameraDexRep.compute_env: build it with CameraDexRep.from_env")
+        import torch
+
+        env, sc = self._env, self._env.scene
+        obj = sc.body_q[:, sc.object_body]
+        cached = env.localgeo is not None and env.localgeo.mode == "cached"
+        self.compute(sc.body_q, obj, sc.object_id, env.localgeo() if cached else None)
+        groups = {"dexrep": torch.cat([wp.to_torch(self.surface), wp.to_torch(self.occupancy)], 1)}
+        if cached:
+            groups["localgeo"] = wp.to_torch(self.local_geo)
+        return groups
 
 
 # ---------------------------------------------------------------------------------------------- images

@@ -11,6 +11,8 @@ swapped objects); these kernels feed it and read its hits:
 * :func:`object_counts_kernel` / :func:`compact_object_points_kernel` / :func:`pad_cloud_kernel` -- the object
   pixels of each env, in pixel order (an exclusive scan of the flags gives each one's rank), packed into a fixed
   capacity per env; more than the capacity are subsampled by an even stride over that order.
+* :func:`full_cloud_nearest_kernel` -- for Local-Geo from the full-cloud cache: the object-cloud point nearest to
+  each keypoint's nearest partial-cloud point.
 
 Conventions: MuJoCo Warp stores quaternions (w, x, y, z) in ``wp.quat`` slots; Warp's are (x, y, z, w). Camera frames
 are OpenCV's: +z along the optical axis, +x to the image's right, +y down; pixel (u, v) is column u, row v, its
@@ -19,7 +21,7 @@ centre at (u, v) in the intrinsics' pixel coordinates. Ray ``r`` of env ``e`` is
 
 import warp as wp
 
-from dexrep_warp.kernels.dexrep import unit_rotation
+from dexrep_warp.kernels.dexrep import FLOAT_MAX, point_in_frame, unit_rotation, vec3_is_finite
 
 # segmentation labels
 SEG_NONE = wp.constant(-1)  # nothing hit between near and far
@@ -229,3 +231,37 @@ def pad_cloud_kernel(
 @wp.kernel
 def advance_step_kernel(step: wp.array(dtype=wp.int32)):
     step[0] = step[0] + 1
+
+
+@wp.kernel
+def full_cloud_nearest_kernel(
+    nearest_partial: wp.array2d(dtype=wp.int32),
+    partial_points: wp.array(dtype=wp.vec3),
+    partial_start: wp.array(dtype=wp.int32),
+    cloud_points: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    slot_count: wp.array(dtype=wp.int32),
+    object_id: wp.array(dtype=wp.int32),
+    object_pose: wp.array(dtype=wp.transform),
+    # outputs
+    nearest_full: wp.array2d(dtype=wp.int32),
+):
+    """One thread per (env, keypoint): the index (within the object's full cloud, in its own frame) of the full-cloud
+    point nearest to the keypoint's nearest partial-cloud point; -1 where the keypoint has none. A linear scan
+    (exact; smallest index on ties)."""
+    e, j = wp.tid()
+    i = nearest_partial[e, j]
+    best = int(-1)
+    if i >= 0:
+        p = partial_points[partial_start[e] + i]
+        q = point_in_frame(wp.transform(p, wp.quat_identity()), wp.vec3(0.0), object_pose[e])
+        if vec3_is_finite(q):
+            s = object_id[e]
+            start = slot_start[s]
+            best_d2 = FLOAT_MAX
+            for k in range(slot_count[s]):
+                d2 = wp.length_sq(cloud_points[start + k] - q)
+                if d2 < best_d2:
+                    best_d2 = d2
+                    best = k
+    nearest_full[e, j] = best

@@ -22,8 +22,9 @@ from conftest import DEVICE, SEED
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+import dexrep_warp as dw
 from dexrep_warp import camera as cam
-from dexrep_warp.camera import CameraSpec, DepthCameras, look_at
+from dexrep_warp.camera import CameraDexRep, CameraSpec, DepthCameras, look_at
 
 pytestmark = pytest.mark.skipif(DEVICE != "cpu", reason="the camera tests build their MuJoCo Warp model on the CPU")
 
@@ -661,6 +662,44 @@ def test_bad_cameras_poses_and_inputs_are_one_line_errors(rng):
     one_line(e)
 
 
+def test_camera_dexrep_bad_inputs_are_one_line_errors(rng):
+    geo = random_geometry(rng)
+    kinds = np.zeros(E, dtype=np.int64)
+    bodies, poses = random_views(rng, np.zeros(3))
+    rig = make_rig(geo, kinds, random_intrinsics(rng), poses, max_points=64)
+    hand = dw.HandSpec("probe", (dw.Keypoint("box", (0.0, 0.0, 0.01)),), dw.Keypoint("box"), dw.DexRepConfig())
+    names = ["object", "box", "capsule"]
+    full = dw.ObjectClouds.from_meshes(geo.meshes, None, num_points=64)
+    cases = [
+        (lambda: CameraDexRep("rig", hand, names), "cameras must be DepthCameras"),
+        (lambda: CameraDexRep(rig, hand, names, object_clouds="clouds"), "object_clouds must be ObjectClouds"),
+        (lambda: CameraDexRep(rig, hand, names).compute_env(), "build it with CameraDexRep.from_env"),
+    ]
+    ok_pose, ok_id = to_wp(bodies[:, OBJECT]), wp.array(kinds.astype(np.int32), dtype=wp.int32, device=DEVICE)
+    features = wp.zeros((full.num_points, 8), dtype=wp.float32, device=DEVICE)
+    bad_pose = bodies[:, OBJECT].copy()
+    bad_pose[0, 0] = np.nan
+    bad_id = wp.array(np.array([0, 5, 0], dtype=np.int32), dtype=wp.int32, device=DEVICE)
+    for args, match in (
+        ((features, ok_pose, ok_id), "build CameraDexRep with object_clouds"),
+        ((wp.zeros((3, 8), dtype=wp.float32, device=DEVICE), ok_pose, ok_id), "one row per full-cloud point"),
+        ((features, ok_pose, bad_id), r"object_id must lie in \[0, 3\)"),
+        ((features, to_wp(bad_pose), ok_id), "object_pose has non-finite entries"),
+    ):
+        clouds = None if "object_clouds" in match else full
+        cases.append((lambda a=args, c=clouds: _gather(rig, hand, names, c, bodies, *a), match))
+    for call, match in cases:
+        with pytest.raises(ValueError, match=match) as e:
+            call()
+        one_line(e)
+
+
+def _gather(rig, hand, names, clouds, bodies, *args):
+    cd = CameraDexRep(rig, hand, names, object_clouds=clouds)
+    cd.compute(to_wp(bodies))
+    cd.gather_local_geo(*args)
+
+
 def test_look_at_points_the_optical_axis_at_the_target(rng):
     for _ in range(5):
         eye, target = rng.normal(size=3), rng.normal(size=3)
@@ -788,3 +827,57 @@ def test_the_bvh_cast_sees_what_the_brute_force_one_does_on_the_scene(env, rng):
             assert (seg == 0).any() and (seg == 1).any(), where
     finally:
         sc.redraw_objects(before.long())
+
+
+def test_camera_dexrep_on_the_env_matches_the_reference(env, rng):
+    """compute_env: Surface and Occupancy of the partial clouds (the per-step WorldClouds path) against the numpy
+    reference, Local-Geo rows of the full-cloud points nearest to each keypoint's nearest partial point."""
+    from test_features import check_against_reference
+
+    poses = env_views(env, rng)
+    spec = CameraSpec.from_fov(24, 24, 40.0, 0.05, 1.5)
+    cd = CameraDexRep.from_env(env, [spec, spec], poses, max_points=256, seed=int(rng.integers(1 << 30)))
+    assert cd.extractor.nearest_search == "scan"
+    sc = env.scene
+    with pytest.raises(ValueError, match="no hand 'left' in the scene") as e:
+        CameraDexRep.from_env(env, spec, poses[:, :1], hand="left")
+    one_line(e)
+    for step in range(2):
+        if step:
+            env.step(torch.zeros(env.num_envs, env.num_actions))
+        cd.extractor.surface.fill_(float("nan"))
+        cd.extractor.occupancy.fill_(float("nan"))
+        if cd.local_geo is not None:
+            cd.local_geo.fill_(float("nan"))
+        groups = cd.compute_env()
+        where = f"seed {SEED} step {step}"
+        assert {k: tuple(v.shape) for k, v in groups.items()} == {"dexrep": (2, 1080), "localgeo": (2, 1280)}, where
+        counts = cd.cameras.counts.numpy()
+        assert (counts > 0).all(), where
+        pts, nrm = cd.cameras.points.numpy(), cd.cameras.normals.numpy()
+        partial = dw.ObjectClouds([p[:n] for p, n in zip(pts, counts)], [q[:n] for q, n in zip(nrm, counts)], None)
+        identity = np.tile([0, 0, 0, 0, 0, 0, 1.0], (2, 1))
+        bodies = sc.body_q.numpy().astype(np.float64)
+        check_against_reference(cd.extractor, partial, identity, np.arange(2), bodies, context=where)
+        np.testing.assert_array_equal(groups["dexrep"].numpy(), np.concatenate([cd.surface.numpy(),
+                                                                                 cd.occupancy.numpy()], 1))  # fmt: skip
+        # Local-Geo: partial point -> nearest full-cloud point (object frame) -> its cached row
+        table, near = env.localgeo().numpy(), cd.nearest_index.numpy()
+        lg = groups["localgeo"].numpy().reshape(2, cd.extractor.num_keypoints, -1)
+        c = env.clouds
+        for e in range(2):
+            k = int(sc.object_id[e])
+            s, n = c.starts_host[k], c.counts_host[k]
+            pose = sc.body_q[e, sc.object_body].numpy().astype(np.float64)
+            tree = cKDTree(c.points.numpy()[s : s + n])
+            for j, i in enumerate(near[e]):
+                if i < 0:
+                    np.testing.assert_array_equal(lg[e, j], 0.0, err_msg=where)
+                    continue
+                local = Rotation.from_quat(pose[3:]).inv().apply(pts[e, i] - pose[:3])
+                d_ref, full = tree.query(local)
+                got = cd.nearest_full.numpy()[e, j]
+                if got != full:  # a tie in float32: as near as the reference's
+                    assert abs(np.linalg.norm(tree.data[got] - local) - d_ref) < 1e-6, where
+                np.testing.assert_array_equal(lg[e, j], table[s + got], err_msg=where)
+        assert (near >= 0).any(), where
