@@ -17,8 +17,8 @@ Optional Gaussian depth noise (``noise_sigma``, default 2 mm as in the paper) mo
 drawn from a seeded generator, fresh at every capture.
 
 :class:`CameraDexRep` runs capture -> WorldClouds -> :meth:`DexRepExtractor.compute` (the per-step path: the search
-reads this step's cloud) and gathers Local-Geo from the full-cloud cache by the full-cloud point nearest to each
-keypoint's nearest partial point. Recomputing Local-Geo from the partial cloud itself is not implemented.
+reads this step's cloud) and gathers Local-Geo either from the full-cloud cache, by the full-cloud point nearest to
+each keypoint's nearest partial point, or from the encoder run on each env's partial cloud every step.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from dexrep_warp.kernels import camera as CK
 from dexrep_warp.kernels import dexrep as K
 
 SEG_NONE, SEG_OTHER, SEG_OBJECT = -1, 0, 1
+LOCALGEO_MODES = ("cached", "partial", "none")  # CameraDexRep.from_env
 # MuJoCo Warp's geom-group mask (its vec6); all -1: every group
 _ALL_GROUPS = wp.types.vector(length=6, dtype=wp.float32)(-1.0, -1.0, -1.0, -1.0, -1.0, -1.0)
 
@@ -376,10 +377,13 @@ class CameraDexRep:
         object_clouds: the full object clouds (object frames, as the env's ``ObjectClouds``), needed by
             :meth:`gather_local_geo`.
 
-    Local-Geo: each keypoint's nearest partial-cloud point is mapped to the nearest point of the object's full
-    cloud (in the object frame, by a linear scan) and that point's cached feature row is gathered -- the features of a
-    clean, complete cloud at the place the camera saw. Recomputing the features from the partial cloud itself (the
-    encoder on each env's noisy partial cloud every step) is not implemented.
+    Local-Geo, two ways:
+
+    * :meth:`gather_local_geo` (cached): each keypoint's nearest partial-cloud point is mapped to the nearest point of
+      the object's full cloud (in the object frame, by a linear scan) and that point's cached feature row is
+      gathered -- the features of a clean, complete cloud at the place the camera saw.
+    * :meth:`recompute_local_geo` (partial): the encoder runs on each env's partial cloud (noise, occlusion and all)
+      every step and each keypoint takes its nearest partial point's row -- what a real robot's pipeline computes.
     """
 
     def __init__(
@@ -404,7 +408,7 @@ class CameraDexRep:
         self.nearest_full = wp.full((self.num_envs, n), -1, dtype=wp.int32, device=self.device)
         self.local_geo: wp.array | None = None
         self._checked_ids = False
-        self._env = None
+        self._env, self._localgeo = None, "none"
 
     # outputs of the extractor, for convenience
     surface = property(lambda self: self.extractor.surface)
@@ -419,6 +423,38 @@ class CameraDexRep:
         self.extractor.compute(body_q)
         if point_features is not None:
             self.gather_local_geo(point_features, object_pose, object_id)
+
+    def encode_partial(self, encoder, chunk: int = 256, dtype=None):
+        """(E, max_points, 64) torch features of each env's partial cloud (the last capture's) from a
+        :class:`~dexrep_warp.localgeo.PointNetEncoder`: every cloud centred at the centroid of its valid points and
+        scaled to their max radius (``localgeo.normalize_cloud``), padding slots filled with copies of valid points --
+        per-point layers and max-pools do not see duplicates, so a valid point's row is the one of its env's valid
+        points encoded alone; padding rows (and empty clouds) are zeros. ``chunk`` envs at a time; ``dtype`` for
+        autocast. No host sync."""
+        import torch
+
+        points = wp.to_torch(self.cameras.points)  # (E, P, 3), zero-copy
+        counts = wp.to_torch(self.cameras.counts).long()
+        E, P = points.shape[:2]
+        slots = torch.arange(P, device=points.device)
+        valid = slots[None] < counts[:, None]
+        padded = torch.gather(points, 1, (slots[None] % counts.clamp(min=1)[:, None])[..., None].expand(E, P, 3))
+        centroid = (points * valid[..., None]).sum(1) / counts.clamp(min=1)[:, None]
+        centred = padded - centroid[:, None]
+        cloud = centred / centred.norm(dim=-1).amax(dim=1).clamp_min(1e-9)[:, None, None]
+        out = []
+        with torch.no_grad():
+            for k in range(0, E, chunk):
+                x = cloud[k : k + chunk]
+                with torch.autocast(x.device.type, dtype=dtype, enabled=dtype is not None):
+                    out.append(encoder.forward_unchecked(x)[0].float())
+        return torch.cat(out) * valid[..., None]
+
+    def recompute_local_geo(self, encoder, chunk: int = 256, dtype=None) -> wp.array:
+        """Fill and return local_geo (E, 64 n) from the partial clouds themselves (:meth:`encode_partial`): each
+        keypoint's nearest partial point's row, zeros where none is within sigma_max. Uses the last :meth:`compute`."""
+        self.local_geo = self.extractor.gather_local_geo(self.encode_partial(encoder, chunk, dtype))
+        return self.local_geo
 
     def gather_local_geo(self, point_features, object_pose, object_id) -> wp.array:
         """Fill and return local_geo (E, D n) from the full-cloud feature cache ``point_features`` ((points, D)
@@ -460,10 +496,17 @@ class CameraDexRep:
 
     # ------------------------------------------------------------------ on a HandEnv
     @classmethod
-    def from_env(cls, env, cameras, poses, max_points: int = 1024, hand: str | None = None, **kwargs) -> CameraDexRep:
+    def from_env(cls, env, cameras, poses, max_points: int = 1024, hand: str | None = None, localgeo: str = "cached",
+                 **kwargs) -> CameraDexRep:  # fmt: skip
         """Cameras on a :class:`~dexrep_warp.tasks.hand_env.HandEnv`'s scene and DexRep of one of its hands (default:
-        the first) with the env's DexRep parameters; Local-Geo from the env's feature cache when the env keeps one
-        (``localgeo_mode="cached"``). ``kwargs`` go to :class:`DepthCameras`; :meth:`compute_env` runs a step."""
+        the first) with the env's DexRep parameters. ``localgeo``: "cached" (from the env's feature cache, when the env
+        keeps one: ``localgeo_mode="cached"``), "partial" (the env's encoder on the partial clouds) or "none".
+        ``kwargs`` go to :class:`DepthCameras`; :meth:`compute_env` runs a step."""
+        if localgeo not in LOCALGEO_MODES:
+            raise ValueError(f"CameraDexRep.from_env: localgeo={localgeo!r}; use one of {LOCALGEO_MODES}")
+        if localgeo != "none" and env.localgeo is None:
+            raise ValueError(f"CameraDexRep.from_env: localgeo={localgeo!r}, but the env has no Local-Geo encoder "
+                             "(its observation preset uses none); pass localgeo='none'")  # fmt: skip
         sc = env.scene
         names = [h.name for h in sc.hands]
         name = names[0] if hand is None else hand
@@ -473,22 +516,24 @@ class CameraDexRep:
         rig = DepthCameras.from_scene(sc, cameras, poses, max_points, **kwargs)
         out = cls(rig, h.cfg.dexrep.with_config(env.cfg.dexrep), h.world_body_names(sc.bodies_per_world), env.clouds)
         out._env = env
+        out._localgeo = "none" if localgeo == "cached" and env.localgeo.mode != "cached" else localgeo
         return out
 
     def compute_env(self) -> dict:
-        """One step on the env of :meth:`from_env`: its observation groups from the cameras, as torch tensors that
-        are views of the outputs -- ``dexrep`` (E, 4n + R^3): Surface and Occupancy; ``localgeo`` (E, 64 n) when the
-        env caches Local-Geo features."""
+        """One step on the env of :meth:`from_env`: its observation groups from the cameras as torch tensors --
+        ``dexrep`` (E, 4n + R^3): Surface and Occupancy; ``localgeo`` (E, 64 n, a view of local_geo) unless
+        Local-Geo is "none"."""
         if self._env is None:
             raise ValueError("CameraDexRep.compute_env: build it with CameraDexRep.from_env")
         import torch
 
         env, sc = self._env, self._env.scene
         obj = sc.body_q[:, sc.object_body]
-        cached = env.localgeo is not None and env.localgeo.mode == "cached"
-        self.compute(sc.body_q, obj, sc.object_id, env.localgeo() if cached else None)
+        self.compute(sc.body_q, obj, sc.object_id, env.localgeo() if self._localgeo == "cached" else None)
+        if self._localgeo == "partial":
+            self.recompute_local_geo(env.localgeo.encoder, env.localgeo.chunk, env.localgeo.dtype)
         groups = {"dexrep": torch.cat([wp.to_torch(self.surface), wp.to_torch(self.occupancy)], 1)}
-        if cached:
+        if self._localgeo != "none":
             groups["localgeo"] = wp.to_torch(self.local_geo)
         return groups
 

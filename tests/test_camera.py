@@ -881,3 +881,32 @@ def test_camera_dexrep_on_the_env_matches_the_reference(env, rng):
                     assert abs(np.linalg.norm(tree.data[got] - local) - d_ref) < 1e-6, where
                 np.testing.assert_array_equal(lg[e, j], table[s + got], err_msg=where)
         assert (near >= 0).any(), where
+
+
+def test_local_geo_recomputed_from_the_partial_clouds(env, rng):
+    """localgeo="partial": the env's encoder on each env's partial cloud; a valid point's row is the one of its env's
+    valid points encoded alone (padding is copies of valid points, which per-point layers and max-pools ignore)."""
+    from dexrep_warp import localgeo as lg
+
+    with pytest.raises(ValueError, match="localgeo='dense'") as e:
+        CameraDexRep.from_env(env, CameraSpec.from_fov(8, 8, 40.0), look_at([0, 0, 1], [0, 0, 0]), localgeo="dense")
+    one_line(e)
+    spec = CameraSpec.from_fov(24, 24, 40.0, 0.05, 1.5)
+    cd = CameraDexRep.from_env(env, [spec, spec], env_views(env, rng), max_points=160, localgeo="partial")
+    groups = cd.compute_env()
+    where = f"seed {SEED}"
+    counts, pts = cd.cameras.counts.numpy(), cd.cameras.points.numpy()
+    assert (counts > 1).all() and (counts < 160).any(), where  # a padded cloud among them
+    features = cd.encode_partial(env.localgeo.encoder).numpy()
+    encoder = env.localgeo.encoder
+    for e in range(env.num_envs):
+        alone = torch.from_numpy(pts[e, : counts[e]])[None]
+        with torch.no_grad():
+            expect = encoder.forward_unchecked(lg.normalize_cloud(alone))[0][0].numpy()
+        np.testing.assert_allclose(features[e, : counts[e]], expect, atol=2e-4, rtol=1e-4, err_msg=where)
+        assert (features[e, counts[e] :] == 0).all(), where
+    near = cd.nearest_index.numpy()
+    rows = groups["localgeo"].numpy().reshape(env.num_envs, cd.extractor.num_keypoints, -1)
+    expect = np.where((near >= 0)[..., None], np.take_along_axis(features, np.maximum(near, 0)[..., None], 1), 0.0)
+    np.testing.assert_allclose(rows, expect, atol=2e-4, rtol=1e-4, err_msg=where)
+    assert (near >= 0).any(), where
