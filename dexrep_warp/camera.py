@@ -122,6 +122,11 @@ def _check_poses(poses: np.ndarray, what: str) -> None:
         raise ValueError(f"{what}: camera poses have zero-length quaternions; pass (x, y, z, qx, qy, qz, qw)")
 
 
+def _check_seed(seed, what: str) -> None:
+    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < 2**31):
+        raise ValueError(f"{what}: seed must be an int in [0, 2^31), got {seed!r}")
+
+
 @dataclasses.dataclass
 class _RayData:
     """The part of a MuJoCo Warp ``Data`` that ``mujoco_warp.rays`` reads: the worlds and the geoms' poses (here
@@ -186,6 +191,9 @@ class DepthCameras:
             raise ValueError(f"{what}: max_points must be a positive int, got {max_points!r}")
         if not (math.isfinite(noise_sigma) and noise_sigma >= 0):
             raise ValueError(f"{what}: noise_sigma must be a finite standard deviation >= 0 (m), got {noise_sigma!r}")
+        _check_seed(seed, what)
+        if not (isinstance(num_bodies, int) and num_bodies >= 1):
+            raise ValueError(f"{what}: num_bodies must be a positive int (body_q's second axis), got {num_bodies!r}")
         body_column = np.asarray(body_column, dtype=np.int64).reshape(-1)
         if body_column.shape[0] != model.nbody:
             raise ValueError(f"{what}: body_column has {body_column.shape[0]} entries, the model {model.nbody} bodies")
@@ -301,6 +309,7 @@ class DepthCameras:
 
     def reseed(self, seed: int) -> None:
         """Restart the noise generator: the next captures draw what captures from a fresh object with ``seed`` do."""
+        _check_seed(seed, "DepthCameras.reseed")
         self.seed = int(seed)
         self._step.zero_()
 

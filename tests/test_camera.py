@@ -635,6 +635,8 @@ def test_bad_cameras_poses_and_inputs_are_one_line_errors(rng):
         (dict(poses=poses[:, :1]), r"poses must be \(2, 7\) or \(3, 2, 7\)"),
         (dict(max_points=0), "max_points must be a positive int"),
         (dict(noise_sigma=-0.001), "noise_sigma"),
+        (dict(seed=-1), r"seed must be an int in \[0, 2\^31\)"),
+        (dict(num_bodies=0), "num_bodies must be a positive int"),
         (dict(body_column=BODY_COLUMN[:3]), "body_column has 3 entries"),
         (dict(body_column=[-1, 0, 1, 3]), r"body_column entries must lie in \[-1, 3\)"),
         (dict(object_bodies=[7]), "object_bodies"),
