@@ -32,7 +32,7 @@ class DexRepConfig:
         per keypoint, each thread one point of a chunk; ObjectClouds only), "hashgrid" (``wp.HashGrid``
         queries with a radius growing up to sigma_max) or
         "auto" (default): the fastest measured on an H100 for the clouds given, "chunks_block" for ObjectClouds
-        and "scan" for WorldClouds (docs/benchmarks.md, issue 2).
+        and "scan" for WorldClouds (docs/benchmarks.md).
     cell_size: Hash-grid cell width for "hashgrid"; None picks voxel_size.
     first_search_radius: First radius of the hash-grid search (it doubles up to sigma_max); None picks
         the cell size.

@@ -13,7 +13,7 @@ from dexrep_warp.clouds import ObjectClouds, WorldClouds
 from dexrep_warp.config import HandSpec
 from dexrep_warp.kernels import dexrep as K
 
-# threads per keypoint when scan_splits is None: the fastest of each search at 8192 envs on an H100 (issue 2)
+# threads per keypoint when scan_splits is None: the fastest of each search at 8192 envs on an H100 (docs/benchmarks.md)
 DEFAULT_SPLITS = {"scan": 8, "chunks": 2}
 OCCUPANCY_KERNELS = ("auto", "scatter", "block")
 

@@ -4,8 +4,8 @@
 
 Per env count, in one process on one card (CUDA events, median of --reps control steps after warm-up). Every stage
 runs in the state that --settle_steps env steps with random actions (resets included) leave, since the physics' cost
-depends on it (docs/benchmarks.md, session 33: 6.0 contacts per world after env steps against 4.1 on the freshly
-built scene, +20 % physics time):
+depends on it (6.0 contacts per world after env steps against 4.1 on the freshly built scene: +20 % physics time,
+docs/benchmarks.md):
   mjwarp     raw mujoco_warp.step on the scene's own Model/Data, `substeps` per control step, the post-constraint
              RNE (fingertip forces) on the last one as in the env (the floor); mjwarp[no rne] without it
   physics    Newton SolverMuJoCo, the env's CUDA graph (targets -> substeps)

@@ -50,7 +50,7 @@ def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[
 
     A resumed run writes a new event file; where it begins is marked on the plot, since the episode statistics dip
     there for about 150 iterations: the first episodes to end are the ones cut short by the random start of each
-    env's episode or by a fall (docs/results.md, session 34)."""
+    env's episode or by a fall."""
     if x not in ("env_steps", "minutes"):
         raise ValueError(f"x={x!r}: use 'env_steps' or 'minutes'")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
