@@ -26,26 +26,11 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from dexrep_warp.assets.paths import check_usd_out_path
 from dexrep_warp.clouds import sample_surface
 
 MAX_EXTENT_M = 1.0  # anything larger is a unit mix-up (millimetres) for a hand-held object
 COACD_DEFAULTS = {"threshold": 0.08, "max_convex_hull": 16, "preprocess_resolution": 30, "seed": 0}
-USD_EXTENSIONS = (".usda", ".usdc", ".usd")  # what Usd.Stage.CreateNew writes (.usdz is a read-only package)
-
-
-def _check_out_path(out_path: str | os.PathLike) -> Path:
-    """The output path, checked before any work is done (a one-line ValueError naming it and the fix)."""
-    out = Path(out_path)
-    if out.suffix.lower() not in USD_EXTENSIONS:
-        raise ValueError(f"out_path: {out} must end in .usda, .usdc or .usd (USD text, binary, or either)")
-    if out.is_dir():
-        raise ValueError(f"out_path: {out} is a directory; name a file in it, e.g. {out / 'object.usdc'}")
-    parent = out.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f"out_path: cannot create {out}: {parent} is a file, not a folder")
-    return out
 
 
 def _hull_volume(closed: trimesh.Trimesh | None, mesh: trimesh.Trimesh) -> float | None:
@@ -189,7 +174,7 @@ def convert_object(
     """
     from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
-    out_path = _check_out_path(out_path)
+    out_path = check_usd_out_path(out_path, "object.usdc")
     if mass is not None:
         mass = _check_number("mass", mass, unit=" kg")
     density = _check_number("density", density, unit=" kg/m^3")

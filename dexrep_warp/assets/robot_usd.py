@@ -30,6 +30,8 @@ import mujoco
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
+from dexrep_warp.assets.paths import check_usd_out_path
+
 _G, _J, _O, _T = mujoco.mjtGeom, mujoco.mjtJoint, mujoco.mjtObj, mujoco.mjtTrn
 _BODY, _JOINT, _GEOM, _SITE = _O.mjOBJ_BODY, _O.mjOBJ_JOINT, _O.mjOBJ_GEOM, _O.mjOBJ_SITE
 _TENDON, _ACTUATOR = _O.mjOBJ_TENDON, _O.mjOBJ_ACTUATOR
@@ -65,7 +67,7 @@ def convert_mjcf(mjcf_path, out_path, *, root_name: str | None = None) -> RobotR
     ValueError for an unreadable MJCF, a bad ``out_path`` or ``root_name``, or a stage that would lose a
     collider or carry an actuator the MJCF does not have.
     """
-    out = _check_out_path(out_path)
+    out = check_usd_out_path(out_path, "robot.usdc")
     model = _compile(mjcf_path)
     name = model.names[: model.names.index(b"\0")].decode()  # <mujoco model=...>: first in the name buffer
     root = root_name or Tf.MakeValidIdentifier(name if name not in ("", "MuJoCo Model") else Path(mjcf_path).stem)
@@ -80,21 +82,6 @@ def convert_mjcf(mjcf_path, out_path, *, root_name: str | None = None) -> RobotR
     if not conv.stage.GetRootLayer().Export(str(out)):
         raise ValueError(f"out_path: could not write {out}")
     return conv.report
-
-
-def _check_out_path(out_path) -> Path:
-    """The output path, checked before MuJoCo compiles anything (a one-line ValueError naming it and the fix)."""
-    out = Path(out_path)
-    if out.suffix.lower() not in (".usda", ".usdc", ".usd"):  # .usdz is a package USD cannot export to
-        raise ValueError(f"out_path: {out} must end in .usda, .usdc or .usd (USD text, binary, or either)")
-    if out.is_dir():
-        raise ValueError(f"out_path: {out} is a directory; name a file in it, e.g. {out / 'robot.usdc'}")
-    parent = out.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f"out_path: cannot create {out}: {parent} is a file, not a folder")
-    return out
 
 
 def _compile(mjcf_path) -> mujoco.MjModel:
