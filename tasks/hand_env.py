@@ -2,7 +2,8 @@
 
 A task subclasses :class:`HandEnv` and implements four things (and ``_init_task`` for its buffers):
 
-- ``_reset_task(mask)``: write the masked envs' new joint state, targets and goals (``_reset_hands`` helps);
+- ``_reset_task(mask)``: write the masked envs' new joint state, targets and goals (``_reset_hands`` and ``_place``
+  help);
 - ``_evaluate(unstable)``: after the physics, the reward, the task's terminations and the per-episode outcome;
 - ``_task_observations()``: the task's own observation groups (``prop``);
 - class attributes ``obs_presets`` (preset -> observation groups) and ``split_task`` (its object splits).
@@ -207,6 +208,15 @@ class HandEnv:
         default = sc.default_joint_q[: sc.hand_dofs]
         hand_q = default + noise * ((lo - default) + (hi - lo) * self._uniform(E, sc.hand_dofs))
         return torch.minimum(torch.maximum(hand_q, lo), hi)
+
+    def _place(self, mask: torch.Tensor, hand_q: torch.Tensor, obj_pos: torch.Tensor, obj_quat: torch.Tensor) -> None:
+        """Write the masked envs' new state: hands at ``hand_q`` with their targets there, the object at
+        (``obj_pos``, ``obj_quat``), everything at rest."""
+        sc, m = self.scene, mask[:, None]
+        q = torch.cat([hand_q, obj_pos, obj_quat], dim=1)
+        sc.joint_q.copy_(torch.where(m, q, sc.joint_q))
+        sc.joint_qd.copy_(torch.where(m, torch.zeros_like(sc.joint_qd), sc.joint_qd))
+        sc.joint_target_q.copy_(torch.where(m, q, sc.joint_target_q))
 
     def _actions_of(self, hand_q: torch.Tensor) -> torch.Tensor:
         """The actions whose targets are this hand pose (so last_actions is consistent after a reset)."""

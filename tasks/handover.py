@@ -99,15 +99,11 @@ class HandoverEnv(HandEnv):
         self.reached = torch.zeros(E, dtype=torch.bool, device=dev)  # the sticky success flag
 
     def _reset_task(self, mask: torch.Tensor) -> None:
-        sc, cfg, E = self.scene, self.cfg, self.num_envs
+        cfg, E = self.cfg, self.num_envs
         m = mask[:, None]
         hand_q = self._reset_hands(cfg.reset_dof_pos_noise)
         obj_pos = self._start + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
-        obj_quat = quat.random_quat_xy(E, self._gen, self.device)
-        q = torch.cat([hand_q, obj_pos, obj_quat], dim=1)
-        sc.joint_q.copy_(torch.where(m, q, sc.joint_q))
-        sc.joint_qd.copy_(torch.where(m, torch.zeros_like(sc.joint_qd), sc.joint_qd))
-        sc.joint_target_q.copy_(torch.where(m, q, sc.joint_target_q))
+        self._place(mask, hand_q, obj_pos, quat.random_quat_xy(E, self._gen, self.device))
         self.goal_quat.copy_(torch.where(m, quat.random_quat(E, self._gen, self.device), self.goal_quat))
         self.reached.copy_(self.reached & ~mask)
 
