@@ -3,14 +3,17 @@
 # own process session, so that the runs outlive the call that starts them while the machine stays held.
 #
 #   bash tools/device/arms.sh start MINUTES NAME "RUN.PY ARGS" [NAME "RUN.PY ARGS" ...]
-#   bash tools/device/arms.sh collect WAIT_S [slim|full]
+#   bash tools/device/arms.sh add MINUTES NAME "RUN.PY ARGS" [...]
+#   bash tools/device/arms.sh collect WAIT_S [slim|full [NAME ...]]
 #
 # start: installs this tree beside the staged bundle (/tmp/site), copies it (the next call's tree replaces this
-# one), and starts every arm for MINUTES minutes of training at 8192 envs unless its args say otherwise; returns at
-# once. collect: waits up to WAIT_S seconds or until every arm has ended, then returns each arm as a run folder
-# (progress.log, run_config.json, TensorBoard events and, with "slim" or "full", its newest checkpoint without or with
-# the optimizer state; eval.py and run.py --resume take it) as $OUT/arms.tgz.N (15 MiB parts; at most 8 files and
-# 64 MiB come back). Unpack here with: cat arms.tgz.* | tar -xz -C DIR
+# one), and starts every arm for MINUTES minutes of training at 8192 envs unless its args say otherwise (a later
+# --minutes in ARGS wins); returns at once. add: starts more arms on the tree that start installed (never reinstalls
+# under running arms). collect: waits up to WAIT_S seconds or until every arm has ended, then returns each arm as a
+# run folder (progress.log, run_config.json, TensorBoard events and, with "slim" or "full", its newest checkpoint
+# without or with the optimizer state, for the NAMEd arms only if any are named; eval.py and run.py --resume take
+# it) as $OUT/arms.tgz.N (15 MiB parts; at most 8 files and 64 MiB come back). Unpack here with:
+# cat arms.tgz.* | tar -xz -C DIR
 set -u -o pipefail
 out=${OUT:-/tmp/out}
 arms=/tmp/arms
@@ -18,18 +21,22 @@ mkdir -p "$out" "$arms"
 test -f /tmp/site/.ok || { echo "machine is fresh: stage the bundle again"; exit 3; }
 export PYTHONPATH=/tmp/arms_pkg:/tmp/site PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}
 case "${1:-}" in
-start)
+start | add)
   minutes=$2
-  shift 2
   tree=/tmp/arms_tree
-  rm -rf "$tree" /tmp/arms_pkg
-  mkdir -p "$tree"
-  tar --exclude=./.device -cf - . | tar -xf - -C "$tree"
-  python3 -m pip install -q --no-deps --no-build-isolation --no-index --target /tmp/arms_pkg "$tree" \
-    >"$arms/install.log" 2>&1 || { cat "$arms/install.log"; exit 4; }
+  if [ "$1" = start ]; then
+    rm -rf "$tree" /tmp/arms_pkg
+    mkdir -p "$tree"
+    tar --exclude=./.device -cf - . | tar -xf - -C "$tree"
+    python3 -m pip install -q --no-deps --no-build-isolation --no-index --target /tmp/arms_pkg "$tree" \
+      >"$arms/install.log" 2>&1 || { cat "$arms/install.log"; exit 4; }
+    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+    git log -1 --format='commit %h %s' 2>/dev/null || true
+  else
+    [ -d /tmp/arms_pkg ] || { echo "arms.sh add: nothing installed on this machine: use start"; exit 3; }
+  fi
+  shift 2
   export DEXREP_ASSETS=$tree/assets_usd
-  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-  git log -1 --format='commit %h %s' 2>/dev/null || true
   while [ $# -ge 2 ]; do
     name=$1 args=$2
     shift 2
@@ -45,6 +52,8 @@ start)
 collect)
   wait_s=${2:-540}
   [[ $wait_s =~ ^[0-9]+$ ]] || { echo "arms.sh collect: WAIT_S is whole seconds, got '$wait_s'"; exit 2; }
+  mode=${3:-}
+  named=("${@:4}")
   deadline=$((SECONDS + wait_s))
   while [ $SECONDS -lt "$deadline" ]; do
     running=0
@@ -67,15 +76,18 @@ collect)
     tail -n 3 "$pack/$name/progress.log"
     cp "$run"/run_config.json "$run"/events.out.tfevents.* "$pack/$name/" 2>/dev/null
     ckpt=$(ls -v "$run"/model_*.pt 2>/dev/null | tail -1)  # written atomically: a listed checkpoint is whole
-    if [ -n "$ckpt" ] && [ "${3:-}" = slim ]; then
+    if [ ${#named[@]} -gt 0 ] && [[ ! " ${named[*]} " =~ " $name " ]]; then
+      ckpt=""
+    fi
+    if [ -n "$ckpt" ] && [ "$mode" = slim ]; then
       python3 -c "import sys, torch; c = torch.load(sys.argv[1], map_location='cpu', weights_only=False); \
 c.pop('optimizer_state_dict', None); torch.save(c, sys.argv[2])" "$ckpt" "$pack/$name/$(basename "$ckpt")"
-    elif [ -n "$ckpt" ] && [ "${3:-}" = full ]; then
+    elif [ -n "$ckpt" ] && [ "$mode" = full ]; then
       cp "$ckpt" "$pack/$name/"
     fi
   done
   tar -C "$pack" -czf - . | split -b 15m -d -a 1 - "$out/arms.tgz."
   ls -la "$out" ;;
 *)
-  echo "arms.sh: start MINUTES NAME ARGS [NAME ARGS ...] | collect WAIT_S [slim|full]"; exit 2 ;;
+  echo "arms.sh: start|add MINUTES NAME ARGS [NAME ARGS ...] | collect WAIT_S [slim|full [NAME ...]]"; exit 2 ;;
 esac
