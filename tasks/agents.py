@@ -1,15 +1,20 @@
 """PPO presets per task, as ``dexrep_warp.rl.RunnerCfg`` instances.
 
-``isaaclab`` (the default): Isaac Lab's rsl-rl settings for its Shadow-hand reorientation (``ShadowHandPPORunnerCfg``):
-16 steps per env and iteration, running observation normalisation, MLP [512, 512, 256, 128], initial std 1.0, lr 5e-4
-adaptive on KL 0.016, gamma 0.99, lambda 0.95, entropy 0.005, value-loss coefficient 1 with value clipping, 5 epochs x 4
+``tuned`` (the default): ``isaaclab`` with the authors' value loss (no value clipping, coefficient 2). Reverting
+each part of ``isaaclab`` to the authors' one at a time, this was the change that mattered: with the success bonus of
+250, returns reach thousands, and a value clipped to move 0.2 per update cannot follow them (docs/results.md, the PPO
+A/B: goal reached 41 % against 6 % at 25 M env-steps).
+
+``isaaclab``: Isaac Lab's rsl-rl settings for its Shadow-hand reorientation (``ShadowHandPPORunnerCfg``): 16 steps per
+env and iteration, running observation normalisation, MLP [512, 512, 256, 128], initial std 1.0, lr 5e-4 adaptive on
+KL 0.016, gamma 0.99, lambda 0.95, entropy 0.005, value-loss coefficient 1 with value clipping, 5 epochs x 4
 mini-batches, grad norm 1 -- with the DexRep per-group encoders in front of the MLP.
 
 ``paper``: the authors' PPO (docs/paper_fidelity.md): 8 steps per env, no observation normalisation, MLP [512, 512,
 128], initial std 0.8, lr 3e-4, gamma 0.96, no entropy bonus, value-loss coefficient 2 without value clipping. It does
 not learn this task on Newton (docs/results.md).
 
-Both: one Linear -> 128 encoder per observation group, LayerNorm after the DexRep ones, Local-Geo standardised by
+All: one Linear -> 128 encoder per observation group, LayerNorm after the DexRep ones, Local-Geo standardised by
 running statistics before its encoder (the authors' BatchNorm without its batch dependence; dexrep_warp/policy.py).
 """
 
@@ -19,7 +24,7 @@ import dataclasses
 
 from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
 
-PRESETS = ("isaaclab", "paper")
+PRESETS = ("tuned", "isaaclab", "paper")
 ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
 
 
@@ -41,6 +46,8 @@ def ppo(preset: str, groups, hidden_dims: tuple[int, ...] | None = None) -> Runn
         critic=model,
         algorithm=AlgorithmCfg(),
     )
+    if preset == "tuned":
+        cfg.algorithm = dataclasses.replace(cfg.algorithm, use_clipped_value_loss=False, value_loss_coef=2.0)
     if preset == "paper":
         for net in ("actor", "critic"):
             setattr(cfg, net, dataclasses.replace(getattr(cfg, net), hidden_dims=(512, 512, 128),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from PIL import Image
 from dexrep_warp import localgeo as lg
 from dexrep_warp.assets import manifest as mf
 from dexrep_warp.runs import RunError, read_checkpoint
+from dexrep_warp.tasks import agents
 
 TRAIN = Path(__file__).resolve().parents[1] / "train"
 sys.path.insert(0, str(TRAIN))
@@ -70,9 +72,10 @@ def test_run_writes_its_own_folder_checkpoints_logs_videos_and_checked_exports(t
     assert (log_dir / "exported" / "policy.pt").is_file()
     assert (log_dir / "exported" / "policy.onnx").is_file()  # and checked against the live policy (run.check_onnx)
     cfg = json.loads((log_dir / "run_config.json").read_text())
-    assert (cfg["task"], cfg["hand"], cfg["obs"], cfg["preset"]) == ("reorient", "shadow", "dexrep", "isaaclab")
+    assert (cfg["task"], cfg["hand"], cfg["obs"], cfg["preset"]) == ("reorient", "shadow", "dexrep", "tuned")
     assert cfg["env"]["num_envs"] == 4 and cfg["env"]["objects"] == mf.split_objects("reorient", "train")[:4]
     assert cfg["agent"]["num_steps_per_env"] == 16 and cfg["resumed_from"] is None
+    assert cfg["agent"]["algorithm"]["use_clipped_value_loss"] is False  # the default preset, tuned
     assert cfg["localgeo_encoder_sha256"] == lg.encoder_digest(encoder)
     # --video: 2 iterations x 16 steps, a video started every 16 steps, 5 steps each, a frame every other step
     videos = sorted(p.name for p in (log_dir / "videos").iterdir())
@@ -155,6 +158,15 @@ def test_onnx_check_catches_a_different_policy(trained):
         run.check_onnx(onnx, x, live + 1e-3)
 
 
+def test_tuned_preset_is_isaaclab_with_the_authors_value_loss():
+    groups = ("prop", "dexrep", "localgeo")
+    tuned, isaaclab = (dataclasses.asdict(agents.ppo(p, groups)) for p in ("tuned", "isaaclab"))
+    assert (tuned["algorithm"].pop("use_clipped_value_loss"), tuned["algorithm"].pop("value_loss_coef")) == (False, 2.0)
+    isaaclab_value = (isaaclab["algorithm"].pop("use_clipped_value_loss"), isaaclab["algorithm"].pop("value_loss_coef"))
+    assert isaaclab_value == (True, 1.0)
+    assert tuned == isaaclab
+
+
 def test_paper_preset_and_agent_overrides_train_with_their_settings(tmp_path):
     """The authors' preset end to end (8 steps per iteration, no observation normalisation, MLP [512, 512, 128]), with
     --set agent.<field> reaching the algorithm and the models."""
@@ -228,7 +240,7 @@ def test_bad_input_is_a_one_line_error_before_anything_is_built(trained, tmp_pat
     cpu = ["--device", "cpu"]
     table = [
         (run.main, ["--task", "juggle", *cpu], "unknown task 'juggle'"),
-        (run.main, ["--preset", "fast", *cpu], "--preset fast: task 'reorient' has ['isaaclab', 'paper']"),
+        (run.main, ["--preset", "fast", *cpu], "--preset fast: task 'reorient' has ['tuned', 'isaaclab', 'paper']"),
         (run.main, ["--obs", "everything", *cpu], "--obs everything: task 'reorient' has ['dexrep', 'base']"),
         (run.main, ["--hand", "robotiq", *cpu], "--hand robotiq: task 'reorient' has ['shadow', 'allegro']"),
         (run.main, ["--num_envs", "-5", *cpu], "--num_envs -5: give at least 1 env"),

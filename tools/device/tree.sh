@@ -5,12 +5,12 @@
 #   bash tools/device/tree.sh restore   # puts them back (run it before anything else touches the tree)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
-big=(assets_usd dexrep_warp/weights)
+big=(assets_usd dexrep_warp/weights train/runs)
 stash=/tmp/dexrep_hidden
 case "${1:-}" in
 hide)
   [ -e "$stash" ] && { echo "tree.sh: $stash exists: restore first"; exit 2; }
-  for p in "${big[@]}"; do mkdir -p "$stash/$(dirname "$p")"; mv "$p" "$stash/$p"; done
+  for p in "${big[@]}"; do [ -e "$p" ] || continue; mkdir -p "$stash/$(dirname "$p")"; mv "$p" "$stash/$p"; done
   echo "tree: $(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1) bytes tracked and present" ;;
 restore)
   for p in "${big[@]}"; do [ -e "$stash/$p" ] && mv "$stash/$p" "$p"; done

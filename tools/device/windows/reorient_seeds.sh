@@ -1,19 +1,23 @@
 #!/usr/bin/env bash
-# The runs to the paper's budget (issue 52, deliverable 3): DexRep and Base on the default task, one seed per arm,
-# side by side; each later window resumes them from the slim copies the last window kept (RESUME_DIR/<name>/model_N.pt,
-# carried in an ignored folder), in new run folders that name the checkpoint they continue.
-#   bash tools/device/windows/reorient_seeds.sh MINUTES SEED [RESUME_DIR]
+# The runs to the paper's budget (issue 52, deliverable 3) on the default task and preset, side by side, one arm per
+# OBS:SEED (named <obs>_seed<seed>). An arm whose RESUME_DIR/<name>/ holds a checkpoint (model_N.pt; the slim copies
+# kept in train/runs/reorient/, which travel with the tree) continues it in a new run folder that names the
+# checkpoint it continues; the others start from scratch. More arms can join later with arms.sh add.
+#   bash tools/device/windows/reorient_seeds.sh MINUTES RESUME_DIR|- OBS:SEED [OBS:SEED ...]
+#   e.g. bash tools/device/windows/reorient_seeds.sh 21 train/runs/reorient dexrep:0 base:0 dexrep:1
 set -euo pipefail
 m=${1:?minutes of training per arm}
-seed=${2:?seed}
-resume=${3:-}
-args() {  # name obs
-  local r=""
-  if [ -n "$resume" ]; then
-    ckpt=$(ls -v "$resume/$1"/model_*.pt 2>/dev/null | tail -1)
+resume=${2:?RESUME_DIR or -}
+shift 2
+[ $# -ge 1 ] || { echo "reorient_seeds.sh: name at least one OBS:SEED arm"; exit 2; }
+arms=()
+for arm in "$@"; do
+  obs=${arm%%:*} seed=${arm##*:} name="${arm%%:*}_seed${arm##*:}"
+  r=""
+  if [ "$resume" != - ]; then
+    ckpt=$(ls -v "$resume/$name"/model_*.pt 2>/dev/null | tail -1)
     [ -n "$ckpt" ] && r="--resume $ckpt"
   fi
-  echo "--obs $2 --seed $seed --max_iterations 100000 $r"
-}
-bash tools/device/arms.sh start "$m" "dexrep_seed$seed" "$(args "dexrep_seed$seed" dexrep)" \
-  "base_seed$seed" "$(args "base_seed$seed" base)"
+  arms+=("$name" "--obs $obs --seed $seed --max_iterations 100000 $r")
+done
+bash tools/device/arms.sh start "$m" "${arms[@]}"
