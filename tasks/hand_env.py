@@ -22,6 +22,7 @@ suffixed with the hand's name (``dexrep_throw``) when the scene holds several ha
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import torch
 import warp as wp
@@ -55,6 +56,9 @@ class HandEnvCfg:
     # GPU: the whole control step (physics, reward, resets, DexRep, observations) replayed as one CUDA graph,
     # captured at the second step; the config is read at capture (see HandEnv._graphed_step)
     step_graph: bool = False
+    # time each part of the control step (HandEnv.step_times(); CUDA events on the GPU, no host syncs): costs a few
+    # microseconds per step; with step_graph only the whole step and the time between steps are timed
+    time_parts: bool = False
     scene: SceneCfg = dataclasses.field(default_factory=SceneCfg)
 
 
@@ -93,6 +97,7 @@ class HandEnv:
         self.last_log: dict[str, torch.Tensor] = {}
         self.last_reward_mean = torch.zeros((), device=dev)
         self._stream = None
+        self._timer = None  # a StepTimer once cfg.time_parts is on
         if self.device.type == "cuda":
             self._stream = torch.cuda.ExternalStream(wp.get_stream(cfg.device).cuda_stream, device=self.device)
             with torch.cuda.stream(self._stream):
@@ -235,12 +240,15 @@ class HandEnv:
             raise ValueError(f"{type(self).__name__}.step: actions must be ({self.num_envs}, {self.num_actions}), got "
                              f"{tuple(actions.shape)}")  # fmt: skip
         if self._stream is None:
+            self._mark("start")
             out = self._step(actions)
         else:
             caller = torch.cuda.current_stream(self.device)
             self._stream.wait_stream(caller)
             with torch.cuda.stream(self._stream):
+                self._mark("start")
                 out = self._graphed_step(actions) if self.cfg.step_graph else self._step(actions)
+                self._mark("step graph" if self.cfg.step_graph else None)
             caller.wait_stream(self._stream)
         self._step_count += 1
         if self._step_count % self.cfg.capacity_check_interval == 0:
@@ -276,12 +284,28 @@ class HandEnv:
         extras = {"time_outs": extras["time_outs"].clone(), "log": self.last_log}
         return self._obs, reward.clone(), done.clone(), extras
 
+    def _mark(self, part: str | None) -> None:
+        """The end of ``part`` of the step (None: nothing to time there), when cfg.time_parts; never inside a
+        graph capture."""
+        if self.cfg.time_parts and part is not None and not self._capturing:
+            if self._timer is None:
+                self._timer = StepTimer(self.device)
+            self._timer.mark(part)
+
+    def step_times(self) -> dict[str, float]:
+        """cfg.time_parts: the mean milliseconds of each part of the control step since the last call, and of
+        "between steps" (the caller's work from one step's end to the next step's start: the policy and rsl-rl's
+        storage); syncs with the device once. Empty without cfg.time_parts or before a step."""
+        return {} if self._timer is None else self._timer.read()
+
     def _step(self, actions: torch.Tensor):
         sc = self.scene
         self.actions.copy_(torch.clamp(actions, -1.0, 1.0))
         targets = sc.actuator_lower + 0.5 * (self.actions + 1.0) * (sc.actuator_upper - sc.actuator_lower)
         sc.set_targets(targets)
+        self._mark("actions")
         sc.simulate(in_capture=self._capturing)
+        self._mark("physics")
         self.episode_length_buf += 1
 
         unstable = self._unstable()
@@ -292,9 +316,13 @@ class HandEnv:
         self.last_episode = self._graph_episode = outcome
         self.last_log = self._log(done, unstable, outcome, step_log)
         self.last_reward_mean = reward.mean()
+        self._mark("reward and logs")
         self._reset_envs(done)
+        self._mark("resets")
         self._compute_features()
+        self._mark("dexrep")
         self._obs = self._observations()
+        self._mark("observations")
         extras = {"time_outs": time_out & ~terminated & ~unstable, "log": self.last_log}
         return self._obs, reward, done, extras
 
@@ -357,3 +385,39 @@ class HandEnv:
         sc = self.scene
         ids, steps = sc.object_id[:worlds].tolist(), self.episode_length_buf[:worlds].tolist()
         return None, [f"{sc.object_names[ids[w]]}  step {steps[w]}" for w in range(len(ids))]
+
+
+class StepTimer:
+    """Times between marks, averaged per part name: CUDA events on the current stream (read() syncs once) or host
+    time on the CPU, where Warp and torch run synchronously. A "start" mark opens a step; the time from the last
+    mark of one step to the next step's "start" is "between steps" (not across a read(): the runner reads after
+    its PPO update)."""
+
+    def __init__(self, device: torch.device):
+        self.cuda = device.type == "cuda"
+        self.marks: list[tuple[str, object]] = []
+
+    def mark(self, part: str) -> None:
+        if self.cuda:
+            stamp = torch.cuda.Event(enable_timing=True)
+            stamp.record()
+        else:
+            stamp = time.perf_counter()
+        self.marks.append((part, stamp))
+
+    def read(self) -> dict[str, float]:
+        """Mean milliseconds of each part over the marks since the last read."""
+        if not self.marks:
+            return {}
+        if self.cuda:
+            self.marks[-1][1].synchronize()
+        totals: dict[str, list[float]] = {}
+        prev = None
+        for part, stamp in self.marks:
+            name = "between steps" if part == "start" else part
+            if prev is not None:
+                ms = prev.elapsed_time(stamp) if self.cuda else 1e3 * (stamp - prev)
+                totals.setdefault(name, []).append(ms)
+            prev = stamp
+        self.marks = []
+        return {name: sum(v) / len(v) for name, v in totals.items()}

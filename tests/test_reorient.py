@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 import pytest
@@ -237,6 +238,28 @@ def test_same_seed_same_observations(encoder_path, rng):
         torch.testing.assert_close(runs[0][k], runs[1][k], rtol=0, atol=0)
 
 
+def test_time_parts_account_for_the_step(env, rng):
+    """HandEnvCfg.time_parts: every part of the step is timed, the parts and the gaps between steps add up to the
+    wall-clock time of the steps, and a read empties the timer."""
+    env.cfg.time_parts = True
+    try:
+        assert env.step_times() == {}
+        actions = [random_actions(rng) for _ in range(3)]
+        t0 = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        wall_ms = 1e3 * (time.perf_counter() - t0)
+        parts = env.step_times()
+        assert env.step_times() == {}
+    finally:
+        env.cfg.time_parts = False
+    names = ["actions", "physics", "reward and logs", "resets", "dexrep", "observations", "between steps"]
+    assert list(parts) == names and all(ms >= 0 for ms in parts.values())
+    assert parts["physics"] > 0 and parts["dexrep"] > 0
+    total = 3 * sum(parts[n] for n in names[:-1]) + 2 * parts["between steps"]
+    assert 0.9 * wall_ms <= total <= wall_ms, (total, wall_ms)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (train/device_bench.sh env runs it)")
 def test_step_graph_replays_the_eager_step(encoder_path, rng):
     """ReorientEnvCfg.step_graph: the captured control step (resets and object re-draws included: 3-step
@@ -246,7 +269,7 @@ def test_step_graph_replays_the_eager_step(encoder_path, rng):
     runs = []
     for graph in (False, True):
         cfg = ReorientEnvCfg(num_envs=E, device="cuda:0", seed=7, objects=OBJECTS, localgeo_encoder=encoder_path,
-                             episode_length=3, step_graph=graph)  # fmt: skip
+                             episode_length=3, step_graph=graph, time_parts=True)  # fmt: skip
         env = ReorientEnv(cfg, verbose=False)
         returned, copies = [], []
         for a in actions:
@@ -254,6 +277,8 @@ def test_step_graph_replays_the_eager_step(encoder_path, rng):
             returned.append(obs)
             copies.append((obs.clone(), reward.clone(), done.clone()))
         assert (env._step_graph is not None) == graph
+        parts = env.step_times()  # CUDA events: the graph's replays are timed as one part
+        assert ("step graph" in parts) == graph and parts["physics"] > 0 and parts["between steps"] >= 0
         for obs, (kept, _, _) in zip(returned, copies):
             for k in kept.keys():
                 torch.testing.assert_close(obs[k], kept[k], rtol=0, atol=0)

@@ -167,12 +167,14 @@ def test_tuned_preset_is_isaaclab_with_the_authors_value_loss():
     assert tuned == isaaclab
 
 
-def test_paper_preset_and_agent_overrides_train_with_their_settings(tmp_path):
+def test_paper_preset_and_agent_overrides_train_with_their_settings(tmp_path, capsys):
     """The authors' preset end to end (8 steps per iteration, no observation normalisation, MLP [512, 512, 128]), with
-    --set agent.<field> reaching the algorithm and the models."""
+    --set agent.<field> reaching the algorithm and the models, and env.time_parts printing where the time went."""
     run.main(["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--obs", "base", "--preset", "paper",
-              "--max_iterations", "1", "--log_dir", str(tmp_path / "run"), "--set", OBJECTS,
+              "--max_iterations", "1", "--log_dir", str(tmp_path / "run"), "--set", OBJECTS, "env.time_parts=True",
               "agent.algorithm.entropy_coef=0.01", "agent.actor.hidden_dims=(64,32)"])  # fmt: skip
+    parts = [line for line in capsys.readouterr().out.splitlines() if line.startswith("parts ")]
+    assert len(parts) == 1 and "| ms per step: actions " in parts[0] and "between steps" in parts[0], parts
     cfg = json.loads((tmp_path / "run" / "run_config.json").read_text())
     assert cfg["preset"] == "paper" and cfg["agent"]["num_steps_per_env"] == 8
     assert cfg["agent"]["algorithm"]["entropy_coef"] == 0.01 and cfg["agent"]["algorithm"]["gamma"] == 0.96

@@ -240,21 +240,37 @@ def _plain(v):
 
 class ProgressLine:
     """One line per iteration: iteration, env-steps/s, mean step reward, the task's headline metrics; stops at
-    --minutes."""
+    --minutes. With env.time_parts, every ``parts_every`` iterations a line of where an iteration's time went (the
+    env step's parts and the time between steps, per step; the rest of the iteration is the PPO update), also
+    logged to TensorBoard as Perf/step_<part>_ms."""
 
-    def __init__(self, env, steps_per_env: int, minutes: float | None, metrics: tuple[str, ...]):
+    def __init__(self, env, steps_per_env: int, minutes: float | None, metrics: tuple[str, ...],
+                 parts_every: int = 10):  # fmt: skip
         self.env, self.steps, self.minutes, self.metrics = env, steps_per_env, minutes, metrics[:2]
+        self.parts_every = parts_every
         self.t0 = self.t_last = time.time()
 
     def __call__(self, runner, it, loss_dict, stats_dict):
         now = time.time()
-        rate = self.env.num_envs * self.steps / max(now - self.t_last, 1e-9)
+        iteration_s = max(now - self.t_last, 1e-9)
+        rate = self.env.num_envs * self.steps / iteration_s
         self.t_last = now
         log = getattr(self.env, "last_log", {})
         cells = " | ".join(f"{m} {float(log.get(m, float('nan'))):6.3f}" for m in self.metrics)
         rew = float(getattr(self.env, "last_reward_mean", float("nan")))
         print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | {cells} | "
               f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
+        parts = self.env.step_times() if getattr(self.env.cfg, "time_parts", False) else {}
+        if parts:
+            writer = getattr(runner.logger, "writer", None)
+            for part, ms in parts.items():
+                if writer is not None:
+                    writer.add_scalar(f"Perf/step_{part.replace(' ', '_')}_ms", ms, it)
+            if it % self.parts_every == 0:
+                rollout_s = self.steps * sum(parts.values()) / 1e3
+                cells = " | ".join(f"{part} {ms:.2f}" for part, ms in parts.items())
+                print(f"parts {it:5d} | ms per step: {cells} | per iteration: rollout {rollout_s:.3f} s, "
+                      f"update and the rest {iteration_s - rollout_s:.3f} s", flush=True)  # fmt: skip
         if self.minutes is not None and now - self.t0 > 60 * self.minutes:
             raise _TimeBudgetReached
 
