@@ -11,15 +11,21 @@ not learn this task on Newton (docs/results.md).
 
 Both: one Linear -> 128 encoder per observation group, LayerNorm after the DexRep ones, Local-Geo standardised by
 running statistics before its encoder (the authors' BatchNorm without its batch dependence; dexrep_warp/policy.py).
+
+Learning from demonstrations (docs/dapg.md): ``dapg(cfg)`` turns a PPO preset into BC pre-training + DAPG
+(``dexrep_warp.dapg:DAPG``); ``demo_preset(name, cfg)`` gives the grasp task's presets ``DEMO_PRESETS``.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
+from dexrep_warp.dapg import DAPG
 from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
 
 PRESETS = ("isaaclab", "paper")
+DEMO_PRESETS = ("dapg", "ppo", "bc")
 ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
 
 
@@ -53,3 +59,25 @@ def ppo(preset: str, groups, hidden_dims: tuple[int, ...] | None = None) -> Runn
         for net in ("actor", "critic"):
             setattr(cfg, net, dataclasses.replace(getattr(cfg, net), hidden_dims=tuple(hidden_dims)))
     return cfg
+
+
+def dapg(cfg: RunnerCfg, **settings) -> RunnerCfg:
+    """A copy of the PPO preset ``cfg`` that trains with ``dexrep_warp.dapg:DAPG``: BC pre-training (150 epochs, batch
+    64, lr 1e-5), then PPO with the demo term lambda0 lambda1^k, (lambda0, lambda1) = (0.1, 0.95): the paper's values.
+    ``settings`` change DAPG's (``DAPG.settings()``: demo_decay_interval, critic_warmup, ...); all of them land in
+    ``algorithm.extra``, where ``--set agent.algorithm.extra.<name>=...`` reaches them; the demos: run.py --demos."""
+    cfg = copy.deepcopy(cfg)
+    extra = {**cfg.algorithm.extra, **DAPG.settings(**settings)}
+    cfg.algorithm = dataclasses.replace(cfg.algorithm, class_name="dexrep_warp.dapg:DAPG", extra=extra)
+    return cfg
+
+
+def demo_preset(preset: str, cfg: RunnerCfg) -> RunnerCfg:
+    """The grasp presets from its PPO preset ``cfg``: ``"dapg"`` (BC, then DAPG), ``"ppo"`` (``cfg``: no demos),
+    ``"bc"`` (BC alone: the actor frozen after BC; the iterations train the critic and log the BC policy's rollouts,
+    so ``--max_iterations 1`` is enough for its checkpoint)."""
+    if preset not in DEMO_PRESETS:
+        raise ValueError(f"unknown demo preset {preset!r}; known: {DEMO_PRESETS}")
+    if preset == "ppo":
+        return cfg
+    return dapg(cfg, freeze_actor=preset == "bc")

@@ -4,6 +4,7 @@
     python train/run.py --task reorient --num_envs 8000 --obs base          # the paper's Base policy
     python train/run.py --task reorient --resume logs/reorient/RUN/model_400.pt --minutes 9
     python train/run.py --task reorient --set env.scene.solver.nconmax=200 agent.algorithm.entropy_coef=0.01
+    python train/run.py --task TASK --preset dapg --demos DIR               # BC on demo pairs, then DAPG
 
 Every run gets its own folder, logs/<task>/<date>_<time>_<obs>_seed<seed>[_<run_name>]/ (or --log_dir, which must not
 hold another run): TensorBoard curves, checkpoints every save_interval iterations (written atomically),
@@ -12,6 +13,11 @@ encoders, both checked against the live policy. --resume continues a checkpoint 
 names the checkpoint); --max_iterations counts the iterations of this run, resumed or not. --minutes stops cleanly
 (checkpoint written) after that much training time. --video adds rollout videos (MP4 and GIF) every --video_interval
 env steps. Without a GPU (and without --device) it runs a small CPU configuration (4 envs, 2 iterations) and says so.
+
+A preset that learns from demonstrations (dexrep_warp.dapg; tasks/agents.py: dapg) takes --demos DIR, a folder of
+demo pairs (dexrep_warp.dapg.save_demo_pairs), read and checked before the env is built; a new run behaviour-clones
+the actor on them (--bc_epochs, the preset's 150) before its first iteration; --resume does not (the checkpoint holds
+the trained actor, and the DAPG schedule continues from it).
 
 --num_envs, --obs, --seed, --device and --localgeo_mode are the documented short forms of --set env.<field>=...;
 --preset picks the agent preset, and --set agent.<field>=... changes any field of it (dexrep_warp.rl). Bad input is a
@@ -84,6 +90,8 @@ def parse_args(argv=None):
     ap.add_argument("--run_name", default=None, help="appended to the run folder's name")
     ap.add_argument("--log_dir", default=None, help="this folder instead (it must not hold another run)")
     ap.add_argument("--localgeo_mode", default=None, help="cached | per_step")
+    ap.add_argument("--demos", default=None, help="folder of demo pairs, for a preset that learns from demos (dapg)")
+    ap.add_argument("--bc_epochs", type=int, default=None, help="BC pre-training epochs (the preset's: 150; 0: none)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env.<field>=... / agent.<field>=...")
     ap.add_argument("--video", action="store_true", help="rollout videos of the training envs in <run>/videos/")
     ap.add_argument("--video_interval", type=int, default=2000, help="env steps between video starts")
@@ -110,6 +118,8 @@ def check_args(args, spec) -> None:
         raise ValueError(f"--max_iterations {args.max_iterations}: give at least 1 iteration")
     if args.minutes is not None and not args.minutes > 0:
         raise ValueError(f"--minutes {args.minutes}: give a positive number of minutes")
+    if args.bc_epochs is not None and args.bc_epochs < 0:
+        raise ValueError(f"--bc_epochs {args.bc_epochs}: give 0 or more epochs")
     cli.device("--device", args.device)
     if args.video and not (args.video_envs >= 1 and 1 <= args.video_length <= args.video_interval):
         raise ValueError(f"--video needs --video_envs >= 1 and 1 <= --video_length <= --video_interval, got "
@@ -135,8 +145,32 @@ def build_config(args, spec):
     if cfg.env.obs not in spec.obs_presets:
         raise ValueError(f"env.obs={cfg.env.obs!r}: task {spec.name!r} has {list(spec.obs_presets)}")
     cfg.agent = spec.agent(preset, cfg.env)
+    extra = cfg.agent.algorithm.extra
+    for flag, key, value in (("--demos", "demos", args.demos), ("--bc_epochs", "bc_epochs", args.bc_epochs)):
+        if value is not None:
+            if key not in extra:
+                raise ValueError(f"{flag}: preset {preset!r} learns from no demos; task {spec.name!r} has the presets "
+                                 f"{list(spec.presets)}")  # fmt: skip
+            extra[key] = value
     apply_overrides(cfg, [a for a in args.set if a.startswith("agent.")])
     return cfg, cfg.env.obs, preset
+
+
+def check_demo_folder(agent_cfg, preset: str) -> None:
+    """The demo pairs of a preset that learns from demos, read and checked before the env is built (the algorithm
+    reads them again and checks them against the env's observation groups); their folder goes into the config as an
+    absolute path."""
+    extra = agent_cfg.algorithm.extra
+    if "demos" not in extra:
+        return
+    if extra["demos"] is None:
+        raise ValueError(f"--preset {preset}: learns from demos; pass --demos DIR (a folder of demo pairs, "
+                         f"dexrep_warp.dapg.save_demo_pairs)")  # fmt: skip
+    from dexrep_warp.dapg import load_demo_pairs
+
+    extra["demos"] = str(Path(extra["demos"]).resolve())
+    pairs = load_demo_pairs(extra["demos"])
+    print(f"run.py: {len(pairs)} demo pairs from {len(pairs.sources)} file(s) in {extra['demos']}")
 
 
 def train(args):
@@ -153,6 +187,7 @@ def train(args):
             args.num_envs = 4 if args.num_envs is None else args.num_envs
             args.max_iterations = min(args.max_iterations, 2)
     cfg, obs, preset = build_config(args, spec)
+    check_demo_folder(cfg.agent, preset)
     env_cfg = cfg.env
     if env_cfg.objects is None:  # every env count runs: fewer envs than objects take the first ones
         split = mf.split_objects(spec.env.split_task, env_cfg.split)
@@ -174,20 +209,27 @@ def train(args):
     print(f"run.py: run folder {log_dir}")
 
     torch.manual_seed(args.seed)
+    train_cfg = cfg.agent.to_rsl_rl(seed=args.seed)
     try:
         env = spec.env(env_cfg)
+        # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script; only after the env is built, so
+        # that its cached Local-Geo table is the full-fp32 one eval.py builds
+        if args.device.startswith("cuda"):
+            torch.backends.cuda.matmul.allow_tf32 = True
+            torch.backends.cudnn.allow_tf32 = True
+        runner = runner_class(cfg.agent.class_name)(env, train_cfg, log_dir=str(log_dir), device=args.device)
+        prepare_demos = getattr(runner.alg, "prepare_demos", None)  # an algorithm that learns from demos (DAPG)
+        if prepare_demos is not None:
+            # checks the demos against the env's observation groups; a new run behaviour-clones the actor on them
+            bc = prepare_demos(pretrain=saved is None)
+            if bc:
+                print(f"run.py: BC pre-training, {len(bc)} epochs on {len(runner.alg.demos)} demo pairs: MSE "
+                      f"{bc[0]:.4g} (first epoch) -> {bc[-1]:.4g} (last)")  # fmt: skip
     except BaseException:
         if not any(log_dir.iterdir()):  # a run that fails to build leaves nothing behind
             log_dir.rmdir()
         raise
-    write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now, once the env is built
-    # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script; only after the env is built, so
-    # that its cached Local-Geo table is the full-fp32 one eval.py builds
-    if args.device.startswith("cuda"):
-        torch.backends.cuda.matmul.allow_tf32 = True
-        torch.backends.cudnn.allow_tf32 = True
-    train_cfg = cfg.agent.to_rsl_rl(seed=args.seed)
-    runner = runner_class(cfg.agent.class_name)(env, train_cfg, log_dir=str(log_dir), device=args.device)
+    write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now, once the env and the runner are built
     if saved is not None:
         with_optimizer = "optimizer_state_dict" in saved  # slim copies (train/slim_checkpoint.py) leave it out
         load_cfg = {"actor": True, "critic": True, "optimizer": with_optimizer, "iteration": True}
