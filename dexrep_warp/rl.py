@@ -73,6 +73,8 @@ class RunnerCfg:
     algorithm: AlgorithmCfg = dataclasses.field(default_factory=AlgorithmCfg)
     logger: str = "tensorboard"
     check_for_nan: bool = True
+    # torch.compile of the actor and critic (rsl-rl: None, "default" or "max-autotune-no-cudagraphs")
+    torch_compile_mode: str | None = None
 
     def to_rsl_rl(self, seed: int) -> dict:
         return {
@@ -84,5 +86,6 @@ class RunnerCfg:
             "algorithm": self.algorithm.to_rsl_rl(),
             "logger": self.logger,
             "check_for_nan": self.check_for_nan,
+            "torch_compile_mode": self.torch_compile_mode,
             "seed": seed,
         }
