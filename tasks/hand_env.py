@@ -122,7 +122,7 @@ class HandEnv:
             dexrep, localgeo = self._dexrep_group("dexrep", hand), self._dexrep_group("localgeo", hand)
             if dexrep not in groups and localgeo not in groups:
                 continue
-            spec = hand.cfg.dexrep.with_config(cfg.dexrep)
+            spec = self._dexrep_spec(hand)
             self.dexrep[hand.name] = dw.DexRepExtractor(spec, hand.world_body_names(sc.bodies_per_world), self.clouds,
                                                         self.num_envs)  # fmt: skip
             if localgeo in groups:
@@ -133,6 +133,10 @@ class HandEnv:
 
             encoder, _ = lg.load_encoder(cfg.localgeo_encoder or lg.SHIPPED_ENCODER, device=self.device)
             self.localgeo = lg.LocalGeoFeatures(encoder, self.clouds, mode=cfg.localgeo_mode)
+
+    def _dexrep_spec(self, hand) -> dw.HandSpec:
+        """A hand's keypoints and anchor (its record's) with the task's feature parameters; a task may reduce them."""
+        return hand.cfg.dexrep.with_config(self.cfg.dexrep)
 
     def _compute_features(self) -> None:
         if not self.dexrep:

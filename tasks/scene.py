@@ -25,7 +25,7 @@ import warp as wp
 
 from dexrep_warp.assets import manifest as mf
 from dexrep_warp.features import resolve_links
-from dexrep_warp.hands import DriveCfg, HandCfg, get_hand
+from dexrep_warp.hands import ArmDriveCfg, DriveCfg, HandCfg, get_hand
 
 
 @dataclasses.dataclass
@@ -40,6 +40,9 @@ class SolverCfg:
     ls_iterations: int = 50
     njmax: int = 300  # constraint rows per world (200, Isaac Lab's, overflowed 0.19 % of world-steps on the H100)
     nconmax: int = 150  # contacts per world (pooled over worlds); 100 overflowed with random actions at 8192 envs
+    # up to 4 contacts per convex pair instead of 1 (MuJoCo's multiccd): a single contact let flat-bottomed convex
+    # objects sink 5-17 mm into a table box
+    multiccd: bool = False
     # A world that overflows njmax / nconmax in a step (its physics dropped constraints) is reset and counted by
     # the task; check_capacity raises when more than this share of world-steps overflowed since its last check
     # (a capacity too small for the scene rather than a rare wedged object).
@@ -58,6 +61,9 @@ class HandMountCfg:
     gravity_compensation: None takes the hand record's.
     fixed_base: weld the asset's root to the world (a hand model with a free base, e.g. the Allegro); False keeps the
         asset's root joint.
+    arm_drive: the arm's servos (``ArmDriveCfg``); None takes the hand record's.
+    removed_bodies: bodies of this hand that lose their shapes (no contacts, nothing drawn) but keep their joints and
+        mass: a hand with fewer fingers, as the paper derives them from the five-fingered hand.
     """
 
     hand: str = "shadow"
@@ -67,6 +73,8 @@ class HandMountCfg:
     drive: DriveCfg | None = None
     gravity_compensation: bool | None = None
     fixed_base: bool = False
+    arm_drive: ArmDriveCfg | None = None
+    removed_bodies: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass
@@ -80,10 +88,11 @@ class TableCfg:
 
 
 def mount(hand: str = "shadow", **fields) -> HandMountCfg:
-    """A mount of ``hand`` with the record's drive and gravity compensation written out, so that the run's config
+    """A mount of ``hand`` with the record's drives and gravity compensation written out, so that the run's config
     shows them and ``--set env.scene.hands.N.drive.<field>=...`` reaches them."""
     rec = get_hand(hand)
-    return HandMountCfg(hand=hand, **{"drive": rec.drive, "gravity_compensation": rec.gravity_compensation} | fields)
+    written = {"drive": rec.drive, "gravity_compensation": rec.gravity_compensation, "arm_drive": rec.arm_drive}
+    return HandMountCfg(hand=hand, **written | fields)
 
 
 OBJECT_SCALES = ("real", "authors")
@@ -112,6 +121,10 @@ class SceneCfg:
     object_radius: float = 0.0486  # m, under object_scale="authors"
     object_friction: float | None = None  # sliding friction of the object; None keeps the asset's (1.0)
     object_mass: float | None = None  # kg, every object (inertia follows at its shape); None: at the asset's density
+    # the object and the static world in negative collision groups with one hand too (as with several): the same pairs
+    # collide, but MuJoCo's mask compiler then fits a hand with irregular self-collision pairs (the Adroit's) beside
+    # objects of many convex parts (it found no 32-bit masks for the Adroit with the 40 grasp objects otherwise)
+    negative_object_groups: bool = False
     solver: SolverCfg = dataclasses.field(default_factory=SolverCfg)
 
 
@@ -209,6 +222,50 @@ def _configure_drives(builder, hand: HandCfg, drive: DriveCfg) -> None:
         builder.joint_damping[k] = 0.0
 
 
+def _arm_servos(builder, drive: ArmDriveCfg) -> None:
+    """Turn the model's actuators of ``drive.joints`` into joint-target position servos (ArmDriveCfg says why).
+
+    Newton merged those joints into the asset's root D6 joint (linear DOFs first), which its USD importer cannot
+    resolve an actuator row against: each row is pointed at its DOF, made a position servo read from the joint
+    targets, and the DOF gets the drive's gains. The rows keep their control ranges."""
+    import newton
+    from newton.solvers import SolverMuJoCo
+
+    if not builder.joint_count or sum(builder.joint_dof_dim[0]) != len(drive.joints):
+        raise ValueError(f"HandObjectScene: arm_drive names {len(drive.joints)} joints but the asset's root joint has "
+                         f"{sum(builder.joint_dof_dim[0])} DOFs; fix the hand record's arm_drive.joints")  # fmt: skip
+    attrs = builder.custom_attributes
+    labels = attrs["mujoco:actuator_target_label"].values
+    start = builder.joint_qd_start[0]
+    found = set()
+    for row, label in enumerate(labels):
+        leaf = _leaf(label or "")
+        if leaf not in drive.joints:
+            continue
+        dof = start + drive.joints.index(leaf)
+        attrs["mujoco:ctrl_source"].values[row] = int(SolverMuJoCo.CtrlSource.JOINT_TARGET)
+        attrs["mujoco:ctrl_type"].values[row] = int(SolverMuJoCo.CtrlType.POSITION)
+        attrs["mujoco:actuator_trnid"].values[row] = wp.vec2i(dof, 0)
+        builder.joint_target_mode[dof] = int(newton.JointTargetMode.POSITION)
+        builder.joint_target_ke[dof] = drive.stiffness
+        builder.joint_target_kd[dof] = drive.damping
+        builder.joint_damping[dof] = 0.0
+        found.add(leaf)
+    missing = [j for j in drive.joints if j not in found]
+    if missing:
+        raise ValueError(f"HandObjectScene: arm_drive joints {missing} have no actuator in the asset")
+
+
+def _remove_shapes(builder, bodies: list[int]) -> None:
+    """Drop every shape of ``bodies`` (no contacts, not drawn: SolverMuJoCo skips visual-only shapes); sites stay."""
+    import newton
+
+    drop = ~(int(newton.ShapeFlags.COLLIDE_SHAPES) | int(newton.ShapeFlags.VISIBLE))
+    for i in range(builder.shape_count):
+        if builder.shape_body[i] in bodies and not builder.shape_flags[i] & int(newton.ShapeFlags.SITE):
+            builder.shape_flags[i] &= drop
+
+
 def _move_floor(builder, z: float) -> None:
     """Put the builder's static ground planes at height ``z`` (SceneCfg.floor_below_palm says why)."""
     for i in _static_planes(builder):
@@ -291,14 +348,23 @@ class HandObjectScene:
             rec = get_hand(m.hand)
             b = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(b)
-            _load_usd(b, root / manifest["robots"][rec.asset]["usd"], **({"floating": False} if m.fixed_base else {}))
+            kwargs = {"floating": False} if m.fixed_base else {}
+            if rec.ignore_prims:
+                kwargs["ignore_paths"] = list(rec.ignore_prims)
+            _load_usd(b, root / manifest["robots"][rec.asset]["usd"], **kwargs)
             if not _is_yaw(m.rot) and _static_planes(b):
                 raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} rot={m.rot}: its asset has a floor, so "
                                  "it turns about z only (a unit quaternion (0, 0, z, w))")  # fmt: skip
             drive = m.drive or rec.drive
             if drive is not None:
                 _configure_drives(b, rec, drive)
+            arm_drive = m.arm_drive or rec.arm_drive
+            if arm_drive is not None:
+                _arm_servos(b, arm_drive)
             names = [_leaf(label) for label in b.body_label]
+            if m.removed_bodies:
+                what = f"hand {m.prefix or rec.name!r} removed_bodies"
+                _remove_shapes(b, resolve_links(list(m.removed_bodies), names, what))
             (palm,) = resolve_links([rec.palm], names, f"hand {rec.name!r} palm")
             model = b.finalize(device="cpu")
             state = model.state()
@@ -342,7 +408,8 @@ class HandObjectScene:
 
                 scale = cfg.object_radius / read_bounding_radius(usd)
             _scale_body(world, world.body_count - 1, scale, cfg.object_friction, cfg.object_mass)
-            if len(cfg.hands) > 1:  # negative groups meet every other group: the object (-1) and the static world (-2)
+            if len(cfg.hands) > 1 or cfg.negative_object_groups:  # negative groups meet every other group: the
+                # object (-1) and the static world (-2)
                 for i in range(world.shape_count):
                     body = world.shape_body[i]
                     if world.shape_collision_group[i] > 0 and (body == -1 or body == world.body_count - 1):
@@ -394,6 +461,7 @@ class HandObjectScene:
         self.solver = SolverMuJoCo(
             self.model, solver=s.solver, integrator=s.integrator, cone=s.cone, impratio=s.impratio,
             iterations=s.iterations, ls_iterations=s.ls_iterations, njmax=s.njmax, nconmax=s.nconmax,
+            enable_multiccd=s.multiccd,
         )  # fmt: skip
         self.state = self.model.state()
         self.control = self.model.control()

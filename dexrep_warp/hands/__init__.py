@@ -33,6 +33,23 @@ class DriveCfg:
 
 
 @dataclasses.dataclass(frozen=True)
+class ArmDriveCfg:
+    """Position servos for arm joints whose model actuators are not joint-target servos.
+
+    The Adroit's arm (adroit_relocate.xml) has MJCF ``general`` actuators, force = 500 u - 200 q: they read MuJoCo's
+    control directly, not Newton's joint targets, and their rest is 2.5 x the control, so a target in joint units is
+    not where the joint goes. The scene replaces them with servos of these gains that keep the actuators' control
+    ranges (the joints' passive damping moves into kd, as ``DriveCfg`` does).
+
+    joints: the arm joints in the order Newton merged them into the asset's root D6 joint (linear DOFs first).
+    """
+
+    joints: tuple[str, ...]
+    stiffness: float  # N/m for slides, N m/rad for hinges
+    damping: float  # N s/m, N m s/rad
+
+
+@dataclasses.dataclass(frozen=True)
 class HandCfg:
     """A hand model and what the tasks need to know of it.
 
@@ -48,6 +65,9 @@ class HandCfg:
     num_actions: the actuators, in the model's (MuJoCo's) order: one absolute position target each, scaled from
         [-1, 1] to the actuator's control range. Checked when a scene is built.
     notes: what the model is (docs/paper_fidelity.md says how the keypoints and gains were chosen).
+    ignore_prims: regular expressions of the asset's prim paths that are not the hand (another task's table or
+        object in the same file); a scene does not load them.
+    arm_drive: servos that replace the model's arm actuators (``ArmDriveCfg``); None: the model has none.
     """
 
     name: str
@@ -61,6 +81,8 @@ class HandCfg:
     dexrep: HandSpec
     num_actions: int
     notes: str = ""
+    ignore_prims: tuple[str, ...] = ()
+    arm_drive: ArmDriveCfg | None = None
 
 
 _MODULES = {"shadow": "shadow", "adroit": "adroit", "allegro": "allegro"}
