@@ -20,7 +20,9 @@ import dataclasses
 from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
 
 PRESETS = ("isaaclab", "paper")
-ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
+# pglo: the grasp task's global PointNet feature, standardised as Local-Geo is
+ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True},
+            "pglo": {"norm": "layer", "standardize": True}}  # fmt: skip
 
 
 def _encoders(groups) -> dict:

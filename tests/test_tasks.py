@@ -20,7 +20,10 @@ PROP = {
     ("handover", "shadow"): 338,
     ("reorient", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("reorient_real", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
+    ("grasp", "adroit"): 105,
 }
+# task groups other than prop and the DexRep ones: the grasp baselines' (DAPG's 39 values, the 1024-d global feature)
+OTHER_GROUPS = {"hand2obj": 39, "pglo": 1024}
 CASES = [(t, h, o) for t in task_names() for h in get_task(t).hands for o in get_task(t).obs_presets]
 
 
@@ -38,6 +41,7 @@ def test_every_task_builds_steps_and_observes_what_its_agent_expects(task, hand,
     n = rec.dexrep.num_keypoints
     groups = spec.obs_presets[obs]
     sizes = {g: 4 * n + cfg.dexrep.num_voxels if g.startswith("dexrep") else 64 * n for g in groups if g != "prop"}
+    sizes |= {g: OTHER_GROUPS[g] for g in groups if g in OTHER_GROUPS}
     sizes["prop"] = PROP[task, hand]
     for _ in range(3):
         actions = torch.tensor(rng.uniform(-1, 1, size=(2, env.num_actions)), dtype=torch.float32)
