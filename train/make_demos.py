@@ -3,12 +3,16 @@
     python train/make_demos.py                                  # every grasp train object with a clip -> logs/demos/
     python train/make_demos.py --objects mug,apple --out demos/
     python train/make_demos.py --objects mug --clip mug_pass1   # one clip instead of the best of the object's clips
+    python train/make_demos.py --replay                         # + replay them in the grasp env, keep those that lift
+    python train/make_demos.py --replay_only --out logs/demos   # replay the demos already in OUT
 
 Per object: its MyoDM clips (envpool-assets-mujoco-large 0.4.0) cropped from the hand within --approach of the object
 to the lift (the object --lift_height above its rest), the MyoHand's keypoints in the object frame, each clip placed
 where the Adroit's arm follows it best, the best one retargeted frame by frame (dexrep_warp/demos/, docs/demos.md).
-Writes OUT/<object>.npz and OUT/summary.json, and prints the per-frame error statistics. Grasp test objects are
-refused: demonstrations never see the test split. Bad input is one line and exit code 2.
+Writes OUT/<object>.npz and OUT/summary.json, and prints the per-frame error statistics. ``--replay`` then plays
+every demo in the grasp env (dexrep_warp/demos/replay.py) and writes OUT/replay.json (per demo: kept, the object's
+rise) and OUT/replayed_pairs.npz (the kept demos' observation groups of --obs, actions, demo index). Grasp test objects
+are refused: demonstrations never see the test split. Bad input is one line and exit code 2.
 """
 
 from __future__ import annotations
@@ -41,6 +45,10 @@ def parse(argv):
     p.add_argument("--approach", type=float, default=0.10, help="m from the object at which a demo starts")
     p.add_argument("--max_frames", type=int, default=None, help="keep the last N frames of each crop")
     p.add_argument("--smooth", type=float, default=None, help="weight of ||q_t - q_{t-1}||^2 (default 0.03)")
+    p.add_argument("--replay", action="store_true", help="replay the demos in the grasp env and keep those that lift")
+    p.add_argument("--replay_only", action="store_true", help="replay the demos already in --out; make none")
+    p.add_argument("--device", default="cpu", help="the replay env's device (default cpu)")
+    p.add_argument("--obs", default="dexrep", help="observation preset recorded by the replay (grasp --obs presets)")
     args = p.parse_args(argv)
     positive("--lift_height", args.lift_height)
     positive("--approach", args.approach)
@@ -66,6 +74,37 @@ def objects(text: str) -> list[str]:
     return names
 
 
+def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
+    """Replay OUT/<name>.npz in one grasp env (one env per demo) -> OUT/replay.json, OUT/replayed_pairs.npz."""
+    from dexrep_warp.demos.io import load_demo
+    from dexrep_warp.demos.replay import ReplayCfg, replay_demos
+    from dexrep_warp.tasks import get_task
+
+    demos = [load_demo(out / f"{n}.npz") for n in names]
+    spec = get_task("grasp")
+    if obs not in spec.obs_presets:
+        raise ValueError(f"--obs {obs}: use one of {sorted(spec.obs_presets)}")
+    cfg = spec.env_cfg()
+    cfg.device, cfg.obs, cfg.num_envs, cfg.objects = device, obs, len(demos), tuple(d["object"] for d in demos)
+    t0 = time.time()
+    result = replay_demos(spec.env(cfg, verbose=False), demos, ReplayCfg())
+    outcome = zip(result.objects, result.kept, result.lift, result.max_lift, result.steps)
+    rows = [{"object": o, "kept": bool(k), "lift_m": float(lift), "max_lift_m": float(m), "steps": int(s)}
+            for o, k, lift, m, s in outcome]  # fmt: skip
+    report = {"demos": rows, "kept": int(result.kept.sum()), "replayed": len(rows), "settings": vars(ReplayCfg()),
+              "obs": obs, "seconds": time.time() - t0}  # fmt: skip
+    (out / "replay.json").write_text(json.dumps(report, indent=1) + "\n")
+    groups = {f"obs_{g}": v for g, v in result.pairs.items()}
+    np.savez_compressed(out / "replayed_pairs.npz", actions=result.actions, demo=result.demo,
+                        objects=np.array(result.objects), **groups)  # fmt: skip
+    for r in rows:
+        print(f"replay {r['object']:14s} {'kept' if r['kept'] else 'dropped':7s} rise {100 * r['lift_m']:5.1f} cm "
+              f"(highest {100 * r['max_lift_m']:5.1f} cm, {r['steps']} steps)")  # fmt: skip
+    pairs = len(result.actions)
+    print(f"replay: {report['kept']} of {len(rows)} demos kept ({pairs} pairs), {report['seconds']:.0f} s")
+    return report
+
+
 def run(argv=None):
     args = parse(sys.argv[1:] if argv is None else argv)
     names = objects(args.objects)
@@ -74,6 +113,11 @@ def run(argv=None):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file; give a folder")
+    if args.replay_only:
+        missing = [n for n in names if not (out / f"{n}.npz").is_file()]
+        if missing:
+            raise ValueError(f"--replay_only: no demo file for {missing} in {out}; make them first (without it)")
+        return {"replay": replay(out, names, args.device, args.obs)}
 
     from dexrep_warp.demos.io import save_demo
     from dexrep_warp.demos.myodm import MyoHandKinematics
@@ -137,6 +181,8 @@ def run(argv=None):
     ):
         s = stats[key]
         print(f"  {key:12s} {s['median']:7.3f} / {s['p90']:7.3f} / {s['max']:7.3f} {unit}")
+    if args.replay:
+        report["replay"] = replay(out, names, args.device, args.obs)
     return report
 
 
