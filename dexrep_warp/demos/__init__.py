@@ -4,8 +4,8 @@
     result = AdroitRetargeter().retarget(demo)     # retarget.py: (T, 30) Adroit joints, per-frame errors
     save_demo("mug.npz", demo, result)             # io.py; load_demo() checks a file
 
-``python train/make_demos.py`` does it for every grasp train object (docs/demos.md). Replaying the demos in the
-grasp env, filtering them and recording observation/action pairs (``replay.py``) waits for that env.
+``python train/make_demos.py`` does it for every grasp train object (docs/demos.md); ``replay.replay_demos`` plays
+them in the grasp env, keeps those that lift their object and records observation/action pairs (``--replay``).
 """
 
 from dexrep_warp.demos.io import load_demo, save_demo

@@ -36,6 +36,6 @@ HAND = HandCfg(
         r".*/world/target$",
     ),
     # stiffer than DAPG's gain 500 (with its -200 bias, not a servo): kp 2000, kd 200 damp the ~5 kg arm's slides
-    # critically, so that it follows a demo within a few mm (docs/grasp.md)
+    # critically (a 0.1 m step settles in 0.3 s; docs/grasp.md)
     arm_drive=ArmDriveCfg(joints=("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz"), stiffness=2000.0, damping=200.0),
 )

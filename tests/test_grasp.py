@@ -1,0 +1,416 @@
+"""The grasp env on Warp's CPU device (2 worlds) and its pure parts: the reward terms against hand-computed values, the
+object at rest after a reset, fingertip distances and penetration against numpy, success and falls, the joint order
+against MuJoCo's model, the arm servos, fewer fingers, and the demo replay (resampling, tendons, grip, recording,
+the test split refused)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from scipy.spatial.transform import Rotation
+
+from dexrep_warp.assets import manifest as mf
+from dexrep_warp.demos.replay import (
+    FINGER_JOINTS,
+    ReplayCfg,
+    demo_actions,
+    grip_targets,
+    project_to_tendons,
+    replay_demos,
+    resample,
+    tendon_limits,
+)
+from dexrep_warp.demos.retarget import JOINTS, adroit_xml
+from dexrep_warp.tasks import get_task, mdp
+from dexrep_warp.tasks.grasp import FINGER_BODIES, FINGERS, PREGRASP, kept_fingers
+
+E = 2
+OBJECTS = ("apple", "mug")  # grasp train objects
+PAPER = dict(approach_scale=0.1, lift_height=0.02, lift_bonus=1.0, penetration_scale=0.01, penetration_unit=1000.0,
+             penetration_floor=-100.0, penetration_gate=-30.0, near_radius=0.1, near_bonus=10.0, close_radius=0.05,
+             close_bonus=20.0, target_scale=0.5)  # fmt: skip
+
+
+def make_env(num_envs=E, objects=OBJECTS, **fields):
+    spec = get_task("grasp")
+    cfg = spec.env_cfg()
+    cfg.device, cfg.num_envs, cfg.objects = "cpu", num_envs, tuple(objects)
+    for k, v in fields.items():
+        setattr(cfg, k, v)
+    return spec.env(cfg, verbose=False)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return make_env()
+
+
+def hold(env):
+    sc = env.scene
+    return env._actions_of(sc.joint_target_q[:, : sc.hand_coords])
+
+
+def place_object(env, pos):
+    """The object (at rest, its rotation kept) at ``pos``; the next step's physics starts from the joint state."""
+    sc = env.scene
+    q = sc.joint_q.clone()
+    q[:, sc.object_q_start : sc.object_q_start + 3] = pos
+    sc.joint_q.copy_(q)
+    sc.joint_qd.zero_()
+
+
+def random_case(rng, n=256):
+    t = lambda a: torch.tensor(a, dtype=torch.float64)  # noqa: E731
+    target = rng.uniform(-0.2, 0.2, (n, 3)) + [0, 0, 0.3]
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    to_target = rng.choice([0.03, 0.07, 0.2], n) + rng.uniform(-0.015, 0.015, n)  # inside, between, outside the radii
+    obj = target + direction * to_target[:, None]
+    return dict(
+        tip_distance=t(rng.uniform(0.0, 0.1, (n, 5))),
+        palm_pos=t(obj + rng.normal(size=(n, 3)) * 0.05),
+        object_pos=t(obj),
+        target_pos=t(target),
+        lift=t(rng.uniform(-0.01, 0.05, n)),
+        # no contact, shallow (term above the gate), deep (below the gate) and past the floor
+        penetration=t(rng.choice([0.0, 0.001, 0.006, 0.009, 0.02], n) * rng.uniform(0.8, 1.0, n)),
+    )
+
+
+def test_paper_reward_terms_by_hand(rng):
+    case = random_case(rng)
+    r = mdp.grasp_reward(kind="paper", **case, **PAPER)
+    c = {k: v.numpy() for k, v in case.items()}
+    approach = 0.1 * (1.0 / (10.0 * c["tip_distance"].sum(1) + 0.25) - 1.0)
+    lift = (c["lift"] > 0.02).astype(float)
+    pen = np.maximum(0.01 * (1.0 - np.exp(1000.0 * c["penetration"])), -100.0)
+    d = np.linalg.norm(c["object_pos"] - c["target_pos"], axis=1)
+    target = np.where(d < 0.05, 20.0, np.where(d < 0.1, 10.0, 0.0)) * (pen > -30.0)
+    for name, want in (("approach", approach), ("lift", lift), ("penetration", pen), ("target", target)):
+        np.testing.assert_allclose(r["terms"][name].numpy(), want, rtol=1e-9, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(r["reward"].numpy(), approach + lift + pen + target, rtol=1e-9, atol=1e-12)
+    # every branch was exercised: both bonuses, the gate closed on a near object, the floor
+    assert {0.0, 10.0, 20.0} <= set(target.tolist()) and ((d < 0.1) & (pen <= -30.0)).any() and (pen == -100.0).any()
+    # hand-computed points: fingertips on the surface give the approach term its maximum 0.1 (1 / 0.25 - 1) = 0.3
+    one = {k: v[:1] for k, v in case.items()} | {"tip_distance": torch.zeros(1, 5, dtype=torch.float64),
+                                                  "penetration": torch.zeros(1, dtype=torch.float64)}  # fmt: skip
+    assert mdp.grasp_reward(kind="paper", **one, **PAPER)["terms"]["approach"].item() == pytest.approx(0.3)
+    one["penetration"] = torch.tensor([0.001], dtype=torch.float64)  # 1 mm: 0.01 (1 - e)
+    assert mdp.grasp_reward(kind="paper", **one, **PAPER)["terms"]["penetration"].item() == pytest.approx(
+        0.01 * (1 - np.e)
+    )
+
+
+def test_dapg_reward_has_the_right_sign_and_gates(rng):
+    case = random_case(rng)
+    r = mdp.grasp_reward(kind="dapg", **case, **(PAPER | {"lift_height": 0.04}))
+    c = {k: v.numpy() for k, v in case.items()}
+    palm_obj = np.linalg.norm(c["palm_pos"] - c["object_pos"], axis=1)
+    palm_t = np.linalg.norm(c["palm_pos"] - c["target_pos"], axis=1)
+    d = np.linalg.norm(c["object_pos"] - c["target_pos"], axis=1)
+    lifted = c["lift"] > 0.04
+    want = -0.1 * palm_obj + lifted * (1.0 - 0.5 * (palm_t + d)) + 10.0 * (d < 0.1) + 20.0 * (d < 0.05)
+    np.testing.assert_allclose(r["reward"].numpy(), want, rtol=1e-9, atol=1e-12)
+    assert lifted.any() and (~lifted).any()
+    # the palm nearer the object scores higher (gymnasium-robotics' relocate adds +0.1 |palm - object| instead)
+    near = case | {"palm_pos": case["object_pos"] + 0.01}
+    far = case | {"palm_pos": case["object_pos"] + 0.2}
+    args = PAPER | {"lift_height": 0.04}
+    unlifted = case["lift"] <= 0.04
+    assert (mdp.grasp_reward(kind="dapg", **near, **args)["reward"] > mdp.grasp_reward(kind="dapg", **far, **args)[
+        "reward"])[unlifted].all()  # fmt: skip
+    with pytest.raises(ValueError, match="kind='relocate'"):
+        mdp.grasp_reward(kind="relocate", **case, **PAPER)
+
+
+def test_penetration_term_edges():
+    depth = torch.tensor([0.0, 1e-4, 1e-3, 5e-3, 1e-2, 1.0, 1e3])
+    pen = mdp.grasp_penetration(depth, scale=0.01, unit=1000.0, floor=-100.0)
+    assert pen[0] == 0.0 and torch.isfinite(pen).all() and pen[-1] == -100.0 and pen[-2] == -100.0
+    assert (pen[1:] <= pen[:-1]).all() and pen[3] > -30.0 > pen[4]  # 5 mm passes the target gate, 10 mm does not
+
+
+def test_layout_start_and_the_object_at_rest(env):
+    sc, cfg = env.scene, env.cfg
+    env.reset()
+    obs = env.get_observations()
+    n = 22  # the Adroit's DexRep keypoints
+    assert {k: v.shape[1] for k, v in obs.items()} == {"prop": 105, "dexrep": 4 * n + 1000, "localgeo": 64 * n}
+    assert env.num_actions == 30 and sorted(env.joint_names) == sorted(JOINTS) == sorted(PREGRASP)
+    assert env.max_episode_length == 200 and sc.cfg.control_dt == 0.01 and sc.sim_dt == pytest.approx(0.002)
+    # the hand at the pre-grasp pose, which keeps the model's distal tendon couplings
+    pregrasp = np.array([PREGRASP[j] for j in env.joint_names])
+    np.testing.assert_allclose(sc.joint_q[:, : sc.hand_coords].numpy(), np.tile(pregrasp, (E, 1)), atol=1e-6)
+    demo_order = np.array([PREGRASP[j] for j in JOINTS])
+    A, lo, hi, _, _ = tendon_limits()
+    assert ((demo_order @ A.T >= lo) & (demo_order @ A.T <= hi)).all()
+    # the object in the spawn box, its lowest collision vertex `spawn_clearance` above the table
+    start = sc.body_q[:, sc.object_body, :3].clone()
+    assert ((start[:, 0] >= -0.05) & (start[:, 0] <= 0.05) & (start[:, 1] >= -0.05) & (start[:, 1] <= 0.0)).all()
+    np.testing.assert_allclose(lowest_point(env), cfg.scene.table.top + cfg.spawn_clearance, atol=1e-5)
+    rot = sc.body_q[:, sc.object_body, 3:7].clone()
+    for _ in range(20):
+        _, _, done, _ = env.step(hold(env))
+        assert not done.any()
+    # it settles by the clearance, without sliding, tipping or being pushed by the hand
+    moved = sc.body_q[:, sc.object_body, :3] - start
+    assert (moved[:, :2].norm(dim=1) < 0.002).all() and ((moved[:, 2] < 0) & (moved[:, 2] > -0.004)).all(), moved
+    turn = Rotation.from_quat(sc.body_q[:, sc.object_body, 3:7].numpy()) * Rotation.from_quat(rot.numpy()).inv()
+    assert (turn.magnitude() < 0.03).all()
+    assert abs(lowest_point(env) - cfg.scene.table.top).max() < 1e-3
+    # the hand clear of the table: every hand body above it, no hand contact with the table or the object (MuJoCo's
+    # contacts of the last step)
+    assert (sc.body_q[:, sc.hands[0].bodies, 2] > cfg.scene.table.top + 0.03).all()
+    assert (env._penetration()[0] == 0).all() and (env._penetration()[1] == 0).all()
+
+
+def lowest_point(env) -> np.ndarray:
+    """(E,) the lowest world z of each env's object collision vertices (numpy, from the Newton model)."""
+    sc, model = env.scene, env.scene.model
+    out = []
+    for e in range(env.num_envs):
+        pose = sc.body_q[e, sc.object_body].numpy().astype(np.float64)
+        # the env's current object: the shapes of a world built with it
+        donor = int(np.flatnonzero(sc.object_of_env == int(sc.object_id[e]))[0])
+        body = donor * sc.bodies_per_world + sc.object_body
+        z = []
+        for i in np.flatnonzero(model.shape_body.numpy() == body):
+            if not model.shape_flags.numpy()[i] & 2 or model.shape_source[i] is None:
+                continue
+            x = model.shape_transform.numpy()[i]
+            v = Rotation.from_quat(x[3:]).apply(
+                np.asarray(model.shape_source[i].vertices) * model.shape_scale.numpy()[i]
+            )
+            z.append((Rotation.from_quat(pose[3:]).apply(v + x[:3]) + pose[:3])[:, 2].min())
+        out.append(min(z))
+    return np.array(out)
+
+
+def test_fingertip_distance_and_penetration_against_numpy(env, rng):
+    sc = env.scene
+    env.reset()
+    env.step(torch.tensor(rng.uniform(-0.2, 0.2, (E, 30)), dtype=torch.float32) + hold(env))
+    dist = env._tip_distance().numpy()
+    keypoints = wp.to_torch(env._tips.keypoints).numpy().reshape(E, -1, 3)
+    points = wp.to_torch(env.clouds.points).numpy()
+    for e in range(E):
+        k = int(sc.object_id[e])
+        s, c = int(env.clouds.starts_host[k]), int(env.clouds.counts_host[k])
+        pose = sc.body_q[e, sc.object_body].numpy().astype(np.float64)
+        world = Rotation.from_quat(pose[3:]).apply(points[s : s + c]) + pose[:3]
+        want = np.linalg.norm(keypoints[e][:, None] - world[None], axis=-1).min(1)
+        np.testing.assert_allclose(dist[e], want, atol=2e-5)
+    assert dist.shape == (E, 5)
+    # the object pushed into the first finger's tip: the deepest hand-object contact, read from MuJoCo's contacts
+    tip = keypoints[:, 0]
+    place_object(env, torch.tensor(tip, dtype=torch.float32))
+    env.step(hold(env))
+    table, obj = (p.numpy() for p in env._penetration())
+    data = sc.solver.mjw_data
+    n = int(data.nacon.numpy()[0])
+    geom, world, depth = data.contact.geom.numpy()[:n], data.contact.worldid.numpy()[:n], -data.contact.dist.numpy()[:n]
+    role = env._geom_role.numpy()[geom]
+    for e in range(E):
+        for got, other in ((table, 3), (obj, 2)):
+            pair = (world == e) & (role == 1).any(1) & (role == other).any(1)
+            assert got[e] == pytest.approx(max(0.0, depth[pair].max()) if pair.any() else 0.0, abs=1e-7)
+    assert (obj > 0).any(), obj
+    env.reset()
+
+
+def test_success_lift_and_fall(env):
+    sc = env.scene
+    env.reset()
+    start = env._start.clone()
+    place_object(env, start + torch.tensor([0.0, 0.0, 0.30]))  # at the target (it falls 0.5 mm in the step)
+    _, reward, done, extras = env.step(hold(env))
+    assert env.last_episode["success_rate"].tolist() == [1.0, 1.0] and env.last_episode["lift_rate"].tolist() == [1, 1]
+    assert extras["log"]["reward/target"].item() == 20.0 and not done.any()
+    np.testing.assert_allclose(env.last_episode["final_lift"].numpy(), 0.30, atol=2e-3)
+    place_object(env, start + torch.tensor([[0.0, 0.0, 0.24], [0.0, 0.0, 0.36]]))  # 6 cm short, 6 cm over
+    env.step(hold(env))
+    assert env.last_episode["success_rate"].tolist() == [0.0, 0.0]
+    assert env.success(start + torch.tensor([0.0, 0.0, 0.26]), torch.full((E,), 0.26)).all()
+    place_object(env, torch.tensor([[0.7, 0.0, -0.2], [0.0, 0.0, 0.05]]))  # env 0 off the table, below it
+    _, _, done, _ = env.step(hold(env))
+    assert done.tolist() == [True, False] and env.last_episode["fall_rate"].tolist() == [1.0, 0.0]
+    assert sc.body_q[0, sc.object_body, 2] > -0.01  # env 0 was reset onto the table
+    env.reset()
+
+
+def test_joint_order_matches_the_mujoco_model(env, rng):
+    """The env's hand coordinates by name (the demos' JOINTS order mapped) give MuJoCo's forward kinematics of
+    adroit_relocate.xml, body by body, and the env's action scaling is demo_actions' in that order."""
+    sc = env.scene
+    m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
+    d = mujoco.MjData(m)
+    joints = [m.joint(n).id for n in JOINTS]
+    q = rng.uniform(m.jnt_range[joints, 0], m.jnt_range[joints, 1], size=(E, 30))
+    perm = [JOINTS.index(n) for n in env.joint_names]
+    mask = torch.ones(E, dtype=torch.bool)
+    env._place(
+        mask, torch.tensor(q[:, perm], dtype=torch.float32), env._start.clone(), torch.tensor([[0, 0, 0, 1.0]] * E)
+    )
+    sc.reset_worlds(mask)
+    for e in range(E):
+        d.qpos[[m.jnt_qposadr[j] for j in joints]] = q[e]
+        mujoco.mj_kinematics(m, d)
+        for i, name in enumerate(sc.hands[0].body_names):
+            np.testing.assert_allclose(sc.body_q[e, i, :3].numpy(), d.xpos[m.body(name).id], atol=2e-6, err_msg=name)
+    np.testing.assert_allclose(env._actions_of(torch.tensor(q[:, perm], dtype=torch.float32)).numpy(),
+                               demo_actions(q)[:, perm], atol=1e-5)  # fmt: skip
+    env.reset()
+
+
+def test_arm_servos_follow_their_targets(env):
+    sc = env.scene
+    env.reset()
+    mj = sc.solver.mj_model
+    arm = slice(0, 6)  # the first six actuators: ARTx .. ARRz, position servos on the joint targets
+    np.testing.assert_allclose(mj.actuator_gainprm[arm, 0], 2000.0)
+    np.testing.assert_allclose(mj.actuator_biasprm[arm, :3], [[0.0, -2000.0, -200.0]] * 6)
+    assert (sc.actuated_coords[arm] == np.arange(6)).all()
+    target = sc.joint_target_q[:, : sc.hand_coords].clone()
+    target[:, 2] += 0.05  # ARTz up 5 cm
+    target[:, 3] += 0.1  # ARRx
+    for _ in range(60):
+        env.step(env._actions_of(target))
+    np.testing.assert_allclose(sc.joint_q[:, :6].numpy(), target[:, :6].numpy(), atol=2e-3)
+    env.reset()
+
+
+@pytest.mark.parametrize("fingers", [4, 3, 2])
+def test_fewer_fingers(fingers, rng):
+    env = make_env(num_envs=1, objects=("apple",), fingers=fingers)
+    sc = env.scene
+    kept = kept_fingers(fingers)
+    removed = [b for f in FINGERS if f not in kept for b in FINGER_BODIES[f]]
+    # no MuJoCo geom on a removed finger (no contacts, nothing drawn); the kept fingers keep theirs
+    shapes = sc.solver.mjc_geom_to_newton_shape.numpy()[0]
+    bodies = {sc.hands[0].body_names[b] for b in sc.model.shape_body.numpy()[shapes[shapes >= 0]] if 0 <= b < 25}
+    assert not bodies & set(removed) and {f"{f}distal" for f in kept} <= bodies
+    assert env.cfg.scene.hands[0].removed_bodies == tuple(removed)
+    # DexRep without their keypoints (the anchor, on mfproximal, stays: its link still moves)
+    n = env.dexrep["adroit"].hand.num_keypoints
+    full = [k.link for k in sc.hands[0].cfg.dexrep.keypoints]
+    assert n == sum(1 for link in full if link not in removed) < 22
+    assert env.get_observations()["dexrep"].shape[1] == 4 * n + 1000 and env._num_tips == len(kept)
+    # their actuators held at the pre-grasp targets whatever the actions; the others follow them
+    actions = torch.tensor(rng.uniform(-1, 1, (1, 30)), dtype=torch.float32)
+    env.step(actions)
+    names = [env.joint_names[c] for c in sc.actuated_coords]
+    held = np.array([n.startswith(tuple(f.upper() + "J" for f in FINGERS if f not in kept)) for n in names])
+    targets = sc.joint_target_q[0, sc.actuated_index].numpy()
+    want = sc.actuator_lower + 0.5 * (actions[0] + 1) * (sc.actuator_upper - sc.actuator_lower)
+    np.testing.assert_allclose(targets[~held], want.numpy()[~held], atol=1e-6)
+    np.testing.assert_allclose(targets[held], [PREGRASP[n] for n in np.array(names)[held]], atol=1e-4)
+    assert held.sum() == sum(5 if f in ("lf", "th") else 4 for f in FINGERS if f not in kept)
+
+
+def test_finger_settings():
+    assert kept_fingers(5) == FINGERS and kept_fingers(("ff", "th")) == kept_fingers(2) == ("th", "ff")
+    for bad in (6, 1, ("th", "xx"), ("th", "th"), ()):
+        with pytest.raises(ValueError, match="fingers="):
+            kept_fingers(bad)
+
+
+def test_resample_tendons_and_grip(rng):
+    q = rng.uniform(-1, 1, (7, 30))
+    out = resample(q, fps=50.0, control_dt=0.01)  # 0.12 s -> 12 steps, the last the last frame
+    t = np.arange(1, 13) * 0.01
+    want = np.stack([np.interp(t, np.arange(7) / 50.0, q[:, j]) for j in range(30)], 1)
+    np.testing.assert_allclose(out, want, atol=1e-12)
+    assert len(resample(q, fps=25.0, control_dt=0.01)) == 24  # half speed: twice the steps
+    # the tendon projection lands inside the couplings and the ranges, and keeps a feasible pose
+    A, lo, hi, lower, upper = tendon_limits()
+    assert A.shape == (4, 30) and {JOINTS[j] for j in np.flatnonzero(A.any(0))} == {
+        f"{f}J{i}" for f in ("FF", "MF", "RF", "LF") for i in (0, 1)}  # fmt: skip
+    p = project_to_tendons(rng.uniform(lower, upper, (50, 30)))
+    v = p @ A.T
+    assert (v >= lo - 1e-9).all() and (v <= hi + 1e-9).all() and (p >= lower).all() and (p <= upper).all()
+    np.testing.assert_allclose(project_to_tendons(p), p, atol=1e-12)
+    # grip: from `lead` frames before the first held frame, the finger joints go grip x their closing further
+    held = np.zeros(7, dtype=bool)
+    held[4:] = True
+    g = grip_targets(q, held, grip=0.5, lead=2)
+    fingers = [JOINTS.index(n) for n in FINGER_JOINTS]
+    others = [j for j in range(30) if j not in fingers]
+    ramp = np.array([0, 0, 0, 0.5, 1, 1, 1])
+    np.testing.assert_allclose(g[:, fingers], q[:, fingers] + 0.5 * ramp[:, None] * (q[4, fingers] - q[0, fingers]))
+    np.testing.assert_array_equal(g[:, others], q[:, others])
+    np.testing.assert_array_equal(grip_targets(q, np.zeros(7, dtype=bool), 0.5, 2), q)  # never lifted: unchanged
+
+
+def demo_at_rest(env, e: int, frames: int = 6) -> dict:
+    """A demo of env e's object as it rests now, the hand at its pre-grasp pose with the arm rising 2 cm."""
+    sc = env.scene
+    q = np.tile([PREGRASP[j] for j in JOINTS], (frames, 1))
+    q[:, JOINTS.index("ARTz")] += np.linspace(0.0, 0.02, frames)
+    pose = sc.body_q[e, sc.object_body].numpy().astype(np.float64)
+    return {"object": sc.object_names[int(sc.object_id[e])], "q": q, "fps": 50.0, "held": np.zeros(frames, bool),
+            "object_pose": np.tile(np.r_[pose[:3], pose[6], pose[3:6]], (frames, 1))}  # fmt: skip
+
+
+def test_replay_records_pairs_and_refuses_test_objects(env):
+    env.reset()
+    demos = [demo_at_rest(env, 0), demo_at_rest(env, 1, frames=4)]
+    cfg = ReplayCfg(hold_steps=3, min_lift=-1.0, speed=1.0)  # keep whatever runs to its end
+    result = replay_demos(env, demos, cfg)
+    steps = [10 + 3, 6 + 3]  # (frames - 1) / 50 Hz at 100 Hz, then the hold
+    assert result.kept.tolist() == [True, True] and result.steps.tolist() == steps
+    assert len(result.actions) == len(result.demo) == sum(steps) and result.demo.tolist() == [0] * 13 + [1] * 9
+    assert set(result.pairs) == {"prop", "dexrep", "localgeo"} and all(
+        len(v) == sum(steps) for v in result.pairs.values()
+    )
+    # the recorded actions are the demo's targets, resampled, in the env's actuator order; the first observation is
+    # the reset state at the demo's first frame
+    perm = [JOINTS.index(n) for n in env.joint_names]
+    targets = resample(project_to_tendons(demos[0]["q"])[:, perm], 50.0, 0.01)
+    want = env._actions_of(torch.tensor(targets, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(result.actions[:10], want, atol=1e-6)
+    np.testing.assert_allclose(result.actions[10:13], np.tile(want[-1], (3, 1)), atol=1e-6)
+    sc = env.scene
+    q0 = np.array([PREGRASP[j] for j in env.joint_names])
+    scaled = 2 * (q0 - sc.hand_lower.numpy()) / (sc.hand_upper - sc.hand_lower).numpy() - 1
+    np.testing.assert_allclose(result.pairs["prop"][0, :30], scaled, atol=1e-5)
+    # the object never left the table: with the default 3 cm the demos are not kept, their rise is reported
+    strict = replay_demos(env, demos, ReplayCfg(hold_steps=3, speed=1.0))
+    assert strict.kept.tolist() == [False, False] and (np.abs(strict.lift) < 0.01).all() and len(strict.actions) == 0
+    bad = demos[0] | {"object": mf.split_objects("grasp", "test")[0]}
+    with pytest.raises(ValueError, match="grasp test object"):
+        replay_demos(env, [bad])
+    with pytest.raises(ValueError, match="no object"):
+        replay_demos(env, [demos[0] | {"object": "banana"}])
+    env.reset()
+
+
+_ASSETS = all(importlib.util.find_spec(p) for p in ("envpool_assets_mujoco_large", "gymnasium_robotics"))
+
+
+@pytest.mark.skipif(not _ASSETS, reason="the MyoDM clips are not installed (assets-requirements.txt)")
+def test_make_demos_replay_writes_its_outcome(tmp_path, capsys):
+    """The real pipeline: one short retargeted demo, replayed; its outcome and (for a kept demo) its pairs written."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+    import make_demos
+
+    report = make_demos.main(["--objects", "apple", "--clip", "apple_lift", "--max_frames", "8", "--out",
+                              str(tmp_path), "--replay", "--obs", "base"])  # fmt: skip
+    rows = json.loads((tmp_path / "replay.json").read_text())["demos"]
+    assert [r["object"] for r in rows] == ["apple"] and rows == report["replay"]["demos"]
+    assert rows[0]["kept"] == (rows[0]["lift_m"] >= ReplayCfg().min_lift) and rows[0]["max_lift_m"] >= rows[0]["lift_m"]
+    with np.load(tmp_path / "replayed_pairs.npz") as pairs:
+        assert pairs["obs_prop"].shape[1] == 105 and len(pairs["actions"]) == len(pairs["obs_prop"])
+        assert len(pairs["actions"]) == (rows[0]["steps"] if rows[0]["kept"] else 0)
+    assert "replay: " in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        make_demos.main(["--objects", "mug", "--replay_only", "--out", str(tmp_path)])
+    assert e.value.code == 2
+    assert "no demo file for ['mug']" in capsys.readouterr().err
