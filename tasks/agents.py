@@ -31,7 +31,9 @@ from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
 
 PRESETS = ("tuned", "isaaclab", "paper")
 DEMO_PRESETS = ("dapg", "ppo", "bc")
-ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True}}
+# pglo: the grasp task's global PointNet feature, standardised as Local-Geo is
+ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True},
+            "pglo": {"norm": "layer", "standardize": True}}  # fmt: skip
 
 
 def _encoders(groups) -> dict:
