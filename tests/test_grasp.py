@@ -431,7 +431,7 @@ def test_make_demos_replay_writes_its_outcome(tmp_path, capsys):
     assert pairs.is_file() == rows[0]["kept"]
     if rows[0]["kept"]:  # the file run.py --demos reads
         demo_pairs = load_demo_pairs(pairs)
-        assert demo_pairs.obs["prop"].shape == (rows[0]["steps"], 105) and demo_pairs.actions.shape[0] == rows[0]["steps"]
+        assert demo_pairs.obs["prop"].shape == (rows[0]["steps"], 105) == (len(demo_pairs), 105)
     assert "replay: " in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
         make_demos.main(["--objects", "mug", "--replay_only", "--out", str(tmp_path)])

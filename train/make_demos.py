@@ -84,9 +84,10 @@ def write_pairs(folder: Path, demos: list[dict], result) -> list[Path]:
     for i, demo in enumerate(demos):
         rows = result.demo == i
         if rows.any():
-            paths.append(save_demo_pairs(folder / f"{demo['object']}.npz", {g: v[rows] for g, v in result.pairs.items()},
-                                         result.actions[rows], object=demo["object"], clip=str(demo["clip"]),
-                                         licence=str(demo["licence"]), attribution=str(demo["attribution"])))  # fmt: skip
+            obs = {g: v[rows] for g, v in result.pairs.items()}
+            paths.append(save_demo_pairs(folder / f"{demo['object']}.npz", obs, result.actions[rows],
+                                         object=demo["object"], clip=str(demo["clip"]), licence=str(demo["licence"]),
+                                         attribution=str(demo["attribution"])))  # fmt: skip
     return paths
 
 
