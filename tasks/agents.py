@@ -30,7 +30,7 @@ from dexrep_warp.dapg import DAPG
 from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
 
 PRESETS = ("tuned", "isaaclab", "paper")
-DEMO_PRESETS = ("dapg", "ppo", "bc")
+DEMO_PRESETS = ("ppo", "dapg", "bc")  # ppo first: the default runs without demos
 # pglo: the grasp task's global PointNet feature, standardised as Local-Geo is
 ENCODERS = {"dexrep": {"norm": "layer"}, "localgeo": {"norm": "layer", "standardize": True},
             "pglo": {"norm": "layer", "standardize": True}}  # fmt: skip

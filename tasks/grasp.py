@@ -475,7 +475,7 @@ def _env_cfg(hand: str = "adroit") -> GraspEnvCfg:
 
 
 def _agent(preset: str, env_cfg: GraspEnvCfg):
-    """The grasp presets (agents.DEMO_PRESETS: BC + DAPG, PPO alone, BC alone) on the default PPO preset, with the
+    """The grasp presets (agents.DEMO_PRESETS: PPO alone, BC + DAPG, BC alone) on the default PPO preset, with the
     paper's grasp policy: an MLP [512, 128] with ReLU after the per-group encoders."""
     cfg = agents.ppo(agents.PRESETS[0], OBS_PRESETS[env_cfg.obs], hidden_dims=(512, 128))
     for net in (cfg.actor, cfg.critic):
