@@ -446,6 +446,8 @@ def test_authors_object_scale_and_hand_gravity_compensation(env, encoder_path):
     real_env = make_env(encoder_path, scene=SceneCfg(hands=(HandMountCfg(gravity_compensation=False),)))
     real, sc = real_env.scene, env.scene
     assert real.object_scales == [1.0, 1.0]
+    for e in (sc, real):  # every object in some world (resets re-draw them at random: all four could hold one)
+        e.redraw_objects(torch.arange(E) % len(OBJECTS))
     manifest = mf.load_manifest()
     for k, name in enumerate(OBJECTS):
         s = sc.object_scales[k]
