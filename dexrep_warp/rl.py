@@ -1,6 +1,8 @@
 """rsl-rl 6.1 training configs as dataclasses: the runner, the algorithm and the actor / critic models.
 
-``RunnerCfg.to_rsl_rl()`` is the dict rsl-rl's ``OnPolicyRunner`` takes. Models and algorithms are resolved by rsl-rl
+``RunnerCfg.to_rsl_rl()`` is the dict rsl-rl's ``OnPolicyRunner`` takes; ``DistillationCfg.to_rsl_rl()`` the one its
+``DistillationRunner`` takes (a student behaviour-cloning a loaded teacher, ``runner_cfg_from_dict`` tells the two
+apart in a saved run_config.json). Models and algorithms are resolved by rsl-rl
 from ``class_name`` (``"package.module:Class"`` for classes outside rsl-rl), so another algorithm (a DAPG class, say)
 plugs in through the config alone. Presets are instances (``tasks/agents.py``); ``--set agent.<field>=...`` changes any
 field (``dexrep_warp.configs``).
@@ -9,6 +11,7 @@ field (``dexrep_warp.configs``).
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 
 @dataclasses.dataclass
@@ -64,6 +67,11 @@ class AlgorithmCfg:
 
 @dataclasses.dataclass
 class RunnerCfg:
+    # what the trained policy is: its model's obs set, and what runner.load needs to evaluate it / to resume
+    policy_set: ClassVar[str] = "actor"
+    policy_load: ClassVar[dict] = {"actor": True, "critic": False, "optimizer": False, "iteration": False}
+    resume_load: ClassVar[dict] = {"actor": True, "critic": True, "optimizer": True, "iteration": True}
+
     class_name: str = "OnPolicyRunner"  # rsl-rl's runner (dexrep_warp.runs.runner_class adds atomic saves)
     num_steps_per_env: int = 16
     save_interval: int = 50
@@ -86,3 +94,67 @@ class RunnerCfg:
             "check_for_nan": self.check_for_nan,
             "seed": seed,
         }
+
+
+@dataclasses.dataclass
+class DistillationAlgorithmCfg:
+    """rsl-rl's ``Distillation``: after every rollout, ``num_learning_epochs`` passes over its steps in order, the
+    loss between the student's mean action and the teacher's summed over ``gradient_length`` steps per optimizer
+    step (num_learning_epochs x num_steps_per_env should be a multiple of it)."""
+
+    class_name: str = "Distillation"
+    num_learning_epochs: int = 5
+    gradient_length: int = 4
+    learning_rate: float = 5e-4
+    max_grad_norm: float | None = 1.0
+    loss_type: str = "mse"  # mse | huber
+    extra: dict = dataclasses.field(default_factory=dict)  # more keyword arguments of the algorithm class
+
+    def to_rsl_rl(self) -> dict:
+        d = dataclasses.asdict(self)
+        return d | d.pop("extra")
+
+
+@dataclasses.dataclass
+class DistillationCfg:
+    """rsl-rl's ``DistillationRunner``: the student acts (its Gaussian with a fixed std: the loss reads only its
+    mean, so the std stays at its initial value), the teacher labels every visited state with its deterministic
+    action, and the student regresses onto those labels -- DAgger with the expert's mixing weight at zero. The
+    teacher is a trained PPO actor (its ``ModelCfg`` must be the one it was trained with; run.py copies it from the
+    teacher's run_config.json and loads its actor weights, observation normaliser included, and never updates them).
+    ``obs_groups``: {"student": [...], "teacher": [...]}."""
+
+    policy_set: ClassVar[str] = "student"
+    policy_load: ClassVar[dict] = {"student": True, "teacher": False, "optimizer": False, "iteration": False}
+    resume_load: ClassVar[dict] = {"student": True, "teacher": True, "optimizer": True, "iteration": True}
+
+    class_name: str = "DistillationRunner"
+    num_steps_per_env: int = 16
+    save_interval: int = 50
+    obs_groups: dict = dataclasses.field(default_factory=dict)
+    student: ModelCfg = dataclasses.field(default_factory=lambda: ModelCfg(distribution=DistributionCfg(init_std=0.1)))
+    teacher: ModelCfg = dataclasses.field(default_factory=lambda: ModelCfg(distribution=DistributionCfg()))
+    algorithm: DistillationAlgorithmCfg = dataclasses.field(default_factory=DistillationAlgorithmCfg)
+    logger: str = "tensorboard"
+    check_for_nan: bool = True
+
+    def to_rsl_rl(self, seed: int) -> dict:
+        return {
+            "num_steps_per_env": self.num_steps_per_env,
+            "save_interval": self.save_interval,
+            "obs_groups": {k: list(v) for k, v in self.obs_groups.items()},
+            "student": self.student.to_rsl_rl(),
+            "teacher": self.teacher.to_rsl_rl(),
+            "algorithm": self.algorithm.to_rsl_rl(),
+            "logger": self.logger,
+            "check_for_nan": self.check_for_nan,
+            "seed": seed,
+        }
+
+
+def runner_cfg_from_dict(data: dict, where: str = "agent"):
+    """The RunnerCfg or DistillationCfg (by its runner's class_name) of a saved ``dataclasses.asdict`` copy."""
+    from dexrep_warp.configs import from_dict
+
+    cls = DistillationCfg if isinstance(data, dict) and data.get("class_name") == "DistillationRunner" else RunnerCfg
+    return from_dict(cls, data, where)

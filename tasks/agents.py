@@ -17,6 +17,10 @@ not learn this task on Newton (docs/results.md).
 All: one Linear -> 128 encoder per observation group, LayerNorm after the DexRep ones, Local-Geo standardised by
 running statistics before its encoder (the authors' BatchNorm without its batch dependence; dexrep_warp/policy.py).
 
+Students (docs/paper_fidelity.md, partial clouds): an observation preset with ``*_partial`` groups gets
+``distillation(...)``, rsl-rl's DistillationRunner: the student sees the task's groups and the partial ones, the teacher
+(the preset's actor, replaced by the trained teacher's own config in run.py --teacher) the full-cloud ones.
+
 Learning from demonstrations (docs/dapg.md): ``dapg(cfg)`` turns a PPO preset into BC pre-training + DAPG
 (``dexrep_warp.dapg:DAPG``); ``demo_preset(name, cfg)`` gives the grasp task's presets ``DEMO_PRESETS``.
 """
@@ -27,7 +31,8 @@ import copy
 import dataclasses
 
 from dexrep_warp.dapg import DAPG
-from dexrep_warp.rl import AlgorithmCfg, DistributionCfg, ModelCfg, RunnerCfg
+from dexrep_warp.rl import AlgorithmCfg, DistillationCfg, DistributionCfg, ModelCfg, RunnerCfg
+from dexrep_warp.tasks.hand_env import PARTIAL
 
 PRESETS = ("tuned", "isaaclab", "paper")
 DEMO_PRESETS = ("dapg", "ppo", "bc")
@@ -66,6 +71,42 @@ def ppo(preset: str, groups, hidden_dims: tuple[int, ...] | None = None) -> Runn
         for net in ("actor", "critic"):
             setattr(cfg, net, dataclasses.replace(getattr(cfg, net), hidden_dims=tuple(hidden_dims)))
     return cfg
+
+
+def for_groups(preset: str, groups, hidden_dims: tuple[int, ...] | None = None) -> RunnerCfg | DistillationCfg:
+    """A task's agent for an observation preset: PPO on its groups, or for a preset with partial-cloud groups the
+    distillation of a teacher trained with ``preset`` into a student of the same MLP."""
+    student, teacher = student_teacher_groups(groups)
+    if len(student) == len(groups):
+        return ppo(preset, groups, hidden_dims)
+    return distillation(ppo(preset, teacher, hidden_dims), student)
+
+
+def student_teacher_groups(groups) -> tuple[list[str], list[str]]:
+    """(the student's groups, the teacher's) of a preset: a group ``<kind>_partial[_hand]`` is the camera's view of
+    ``<kind>[_hand]``; the student sees the task's own groups (prop) and the partial ones, the teacher every other
+    group. Without partial groups, both are every group."""
+    groups = list(groups)
+    partial = [g for g in groups if f"_{PARTIAL}" in g]
+    if not partial:
+        return groups, groups
+    student = [g for g in groups if g in partial or not g.startswith(("dexrep", "localgeo"))]
+    return student, [g for g in groups if g not in partial]
+
+
+def distillation(teacher: RunnerCfg, student_groups) -> DistillationCfg:
+    """The student of a PPO config's actor: ``teacher.actor`` is the teacher (on ``teacher.obs_groups["actor"]``),
+    the student the same MLP and encoder kinds on ``student_groups`` with a fixed exploration std of 0.1."""
+    student_groups = list(student_groups)
+    actor = teacher.actor
+    student = dataclasses.replace(actor, encoders=_encoders(student_groups),
+                                  distribution=DistributionCfg(init_std=0.1))  # fmt: skip
+    return DistillationCfg(
+        num_steps_per_env=teacher.num_steps_per_env,
+        obs_groups={"student": student_groups, "teacher": list(teacher.obs_groups["actor"])},
+        student=student,
+        teacher=copy.deepcopy(actor),
+    )
 
 
 def dapg(cfg: RunnerCfg, **settings) -> RunnerCfg:

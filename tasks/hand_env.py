@@ -16,7 +16,9 @@ GPU everything runs on Warp's stream without host syncs (one host read every ``c
 with ``step_graph`` the whole control step is replayed as one CUDA graph.
 
 Observation groups: the task's (``prop``), and per hand ``dexrep`` (Surface + Occupancy) and ``localgeo`` (Local-Geo),
-suffixed with the hand's name (``dexrep_throw``) when the scene holds several hands.
+suffixed with the hand's name (``dexrep_throw``) when the scene holds several hands. ``dexrep_partial`` and
+``localgeo_partial`` (``dexrep_partial_throw``, ...) are the same features from what a depth camera sees
+(:class:`CameraCfg`, ``dexrep_warp.camera``): a student distilled from a full-cloud teacher reads them.
 """
 
 from __future__ import annotations
@@ -34,6 +36,35 @@ from dexrep_warp.config import DexRepConfig
 from dexrep_warp.tasks.scene import HandObjectScene, SceneCfg
 
 LOCALGEO_MODES = ("cached", "per_step")
+CAMERA_LOCALGEO = ("cached", "partial")
+PARTIAL = "partial"  # a group <kind>_partial[_hand] is what the camera shows of <kind>[_hand]
+
+
+@dataclasses.dataclass
+class CameraCfg:
+    """The depth camera behind the partial-cloud groups: for each hand whose ``dexrep_partial`` / ``localgeo_partial``
+    groups the preset uses, one third-person pinhole camera in every env at ``eye_offset`` from the hand's target
+    (the task's: the object's spawn point, for the catching hand the goal) looking at it. The object's pixels,
+    with Gaussian depth noise along each ray, are the cloud all three features are computed from every step."""
+
+    width: int = 64  # pixels
+    height: int = 64
+    fovy: float = 45.0  # vertical field of view, degrees (square pixels, centred principal point)
+    near: float = 0.05  # m: nearer geometry is clipped
+    far: float = 1.5  # m: farther is nothing
+    eye_offset: tuple[float, float, float] = (0.0, -0.3, 0.3)  # m, from the target: in front of the fingers, above
+    target_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, added to the task's target
+    noise_sigma: float = 0.002  # m, depth noise (the paper's 2 mm)
+    max_points: int = 1024  # cloud capacity per env (more object pixels: an even subsample over the pixels)
+    # Local-Geo of the partial groups: "cached" gathers the cached row of the full-cloud point nearest to each
+    # keypoint's nearest seen point (needs localgeo_mode="cached"); "partial" runs the encoder on the partial cloud
+    # every step (what a robot computes; an encoder pass over every env's cloud per step)
+    localgeo: str = "cached"
+    bvh: bool = False  # cast through MuJoCo Warp's BVHs (the same images; faster with many geoms)
+
+    def spec(self):
+        """The pinhole intrinsics (a one-line ValueError for bad ones)."""
+        return dw.CameraSpec.from_fov(self.width, self.height, self.fovy, self.near, self.far)
 
 
 @dataclasses.dataclass
@@ -59,6 +90,7 @@ class HandEnvCfg:
     # time each part of the control step (HandEnv.step_times(); CUDA events on the GPU, no host syncs): costs a few
     # microseconds per step; with step_graph only the whole step and the time between steps are timed
     time_parts: bool = False
+    camera: CameraCfg = dataclasses.field(default_factory=CameraCfg)  # of the *_partial groups only
     scene: SceneCfg = dataclasses.field(default_factory=SceneCfg)
 
 
@@ -74,6 +106,14 @@ class HandEnv:
             raise ValueError(f"{name}: unknown obs preset {cfg.obs!r}; use one of {sorted(self.obs_presets)}")
         if cfg.localgeo_mode not in LOCALGEO_MODES:
             raise ValueError(f"{name}: localgeo_mode={cfg.localgeo_mode!r}; use one of {LOCALGEO_MODES}")
+        if any(f"_{PARTIAL}" in g for g in self.obs_presets[cfg.obs]):  # checked before the scene is built
+            if cfg.camera.localgeo not in CAMERA_LOCALGEO:
+                raise ValueError(f"{name}: camera.localgeo={cfg.camera.localgeo!r}; use one of {CAMERA_LOCALGEO}")
+            if cfg.camera.localgeo == "cached" and cfg.localgeo_mode != "cached":
+                raise ValueError(f"{name}: camera.localgeo='cached' reads the cached Local-Geo table, but "
+                                 f"localgeo_mode={cfg.localgeo_mode!r}; set env.localgeo_mode=cached or "
+                                 "env.camera.localgeo=partial")  # fmt: skip
+            cfg.camera.spec()  # the intrinsics
         self.cfg = cfg
         wp.init()
         names = list(cfg.objects) if cfg.objects else mf.split_objects(self.split_task, cfg.split)
@@ -132,24 +172,58 @@ class HandEnv:
                                                         self.num_envs)  # fmt: skip
             if localgeo in groups:
                 self._localgeo_hands.append(hand.name)
+        partial = [h for h in sc.hands if any(self._partial_group(k, h) in groups for k in ("dexrep", "localgeo"))]
         self.localgeo = None
-        if self._localgeo_hands:
+        if self._localgeo_hands or any(self._partial_group("localgeo", h) in groups for h in partial):
             from dexrep_warp import localgeo as lg
 
             encoder, _ = lg.load_encoder(cfg.localgeo_encoder or lg.SHIPPED_ENCODER, device=self.device)
             self.localgeo = lg.LocalGeoFeatures(encoder, self.clouds, mode=cfg.localgeo_mode)
+        self._init_cameras(partial)
+
+    def _partial_group(self, kind: str, hand) -> str:
+        return self._dexrep_group(f"{kind}_{PARTIAL}", hand)
+
+    def _camera_target(self, hand_index: int):
+        """Where the camera of the scene's ``hand_index``-th hand looks (world frame, every env): the object's spawn
+        point; a task with several hands aims them where each handles the object."""
+        return self.scene.spawn_pos
+
+    def _init_cameras(self, hands) -> None:
+        """One CameraDexRep per hand whose partial groups the preset uses (CameraCfg), on the env's clouds and
+        encoder; seeded from the env's seed, one noise stream per hand."""
+        import numpy as np
+
+        from dexrep_warp.camera import CameraDexRep
+
+        cam, groups = self.cfg.camera, self.obs_presets[self.cfg.obs]
+        self.cameras: dict[str, CameraDexRep] = {}  # hand name -> its camera features
+        self._partial_obs: dict[str, dict[str, torch.Tensor]] = {}
+        if not hands:
+            return
+        spec = cam.spec()
+        for hand in hands:
+            k = self.scene.hands.index(hand)
+            target = np.asarray(self._camera_target(k), dtype=np.float64) + np.asarray(cam.target_offset)
+            pose = dw.look_at(target + np.asarray(cam.eye_offset), target)
+            localgeo = cam.localgeo if self._partial_group("localgeo", hand) in groups else "none"
+            self.cameras[hand.name] = CameraDexRep.from_env(
+                self, spec, pose[None], cam.max_points, hand=hand.name, localgeo=localgeo, noise_sigma=cam.noise_sigma,
+                seed=(self.cfg.seed * 7919 + k) % 2**31, bvh=cam.bvh)  # fmt: skip
 
     def _compute_features(self) -> None:
-        if not self.dexrep:
+        if not self.dexrep and not self.cameras:
             return
         sc = self.scene
         obj = sc.body_q[:, sc.object_body]
         for ex in self.dexrep.values():
             ex.compute(sc.body_q, obj, sc.object_id)
-        if self.localgeo is not None:
+        if self._localgeo_hands:
             rows = self.localgeo() if self.localgeo.mode == "cached" else self.localgeo(obj, sc.object_id)
             for name in self._localgeo_hands:
                 self.dexrep[name].gather_local_geo(rows)
+        for name, cam in self.cameras.items():
+            self._partial_obs[name] = cam.compute_env()
 
     def _dexrep_observations(self) -> dict[str, torch.Tensor]:
         groups, want = {}, self.obs_presets[self.cfg.obs]
@@ -162,6 +236,10 @@ class HandEnv:
                 groups[g] = torch.cat([wp.to_torch(ex.surface), wp.to_torch(ex.occupancy)], 1)
             if hand.name in self._localgeo_hands:
                 groups[self._dexrep_group("localgeo", hand)] = wp.to_torch(ex.local_geo)
+        for hand in self.scene.hands:
+            for kind, x in self._partial_obs.get(hand.name, {}).items():
+                if self._partial_group(kind, hand) in want:
+                    groups[self._partial_group(kind, hand)] = x
         return groups
 
     def observation_slices(self) -> dict[str, tuple[str, slice]]:
@@ -177,6 +255,17 @@ class HandEnv:
                 slices |= {f"surface{suffix}": (g, slice(0, s)), f"occupancy{suffix}": (g, slice(s, None))}
             if hand.name in self._localgeo_hands:
                 slices[f"localgeo{suffix}"] = (self._dexrep_group("localgeo", hand), slice(None))
+        for hand in self.scene.hands:
+            if hand.name not in self.cameras:
+                continue
+            suffix = "" if len(self.scene.hands) == 1 else f"_{hand.name}"
+            want, s = self.obs_presets[self.cfg.obs], self.cameras[hand.name].surface.shape[1]
+            g = self._partial_group("dexrep", hand)
+            if g in want:
+                slices[f"surface_{PARTIAL}{suffix}"] = (g, slice(0, s))
+                slices[f"occupancy_{PARTIAL}{suffix}"] = (g, slice(s, None))
+            if self._partial_group("localgeo", hand) in want:
+                slices[f"localgeo_{PARTIAL}{suffix}"] = (self._partial_group("localgeo", hand), slice(None))
         return slices
 
     def _task_group_names(self) -> list[str]:

@@ -28,9 +28,21 @@ OBS_PRESETS = {
     "throw": ("prop", "dexrep_throw", "localgeo_throw"),  # DexRep of the throwing hand
     "catch": ("prop", "dexrep_catch", "localgeo_catch"),  # of the catching hand
     "dual": ("prop", "dexrep_throw", "localgeo_throw", "dexrep_catch", "localgeo_catch"),
+    # a student of a dual teacher (run.py --teacher): one depth camera per hand
+    "dual_partial": (
+        "prop",
+        "dexrep_throw",
+        "localgeo_throw",
+        "dexrep_catch",
+        "localgeo_catch",
+        "dexrep_partial_throw",
+        "localgeo_partial_throw",
+        "dexrep_partial_catch",
+        "localgeo_partial_catch",
+    ),
 }
 FEATURE_SETS = ("prop", *(f"{kind}_{hand}" for hand in ("throw", "catch") for kind in ("surface", "occupancy",
-                                                                                         "localgeo")))  # fmt: skip
+                "localgeo", "surface_partial", "occupancy_partial", "localgeo_partial")))  # fmt: skip
 # per-episode outcomes: goal_reached_rate is the authors' sticky success flag (the object within 0.02 m of the goal at
 # least once), final_pose_rate the same test at the episode's last step
 METRICS = ("goal_reached_rate", "final_pose_rate", "fall_rate")
@@ -98,6 +110,11 @@ class HandoverEnv(HandEnv):
         self.goal_quat = torch.zeros(E, 4, device=dev)
         self.reached = torch.zeros(E, dtype=torch.bool, device=dev)  # the sticky success flag
 
+    def _camera_target(self, hand_index: int):
+        """The throwing hand's camera looks at the object's start, the catching hand's at the goal."""
+        start = torch.tensor(self.scene.spawn_pos, dtype=torch.float64)
+        return (start + torch.tensor(self.cfg.goal_position_offset, dtype=torch.float64) * hand_index).tolist()
+
     def _reset_task(self, mask: torch.Tensor) -> None:
         cfg, E = self.cfg, self.num_envs
         m = mask[:, None]
@@ -163,7 +180,7 @@ def _env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
 
 
 def _agent(preset: str, env_cfg: HandoverEnvCfg):
-    return agents.ppo(preset, OBS_PRESETS[env_cfg.obs], hidden_dims=(1024, 1024, 512))
+    return agents.for_groups(preset, OBS_PRESETS[env_cfg.obs], hidden_dims=(1024, 1024, 512))
 
 
 TASKS = {

@@ -25,9 +25,13 @@ from dexrep_warp.tasks.scene import SceneCfg, mount
 OBS_PRESETS = {
     "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy
     "base": ("prop",),  # the paper's Base: proprioception, object and goal state only
+    # a student distilled from a dexrep teacher (run.py --teacher): it sees prop and the depth camera's features, the
+    # teacher its own groups from the full cloud
+    "dexrep_partial": ("prop", "dexrep", "localgeo", "dexrep_partial", "localgeo_partial"),
 }
 ROTATION_SAMPLERS = {"uniform": quat.random_quat, "authors": quat.random_quat_xy}
-FEATURE_SETS = ("prop", "surface", "occupancy", "localgeo")  # observation_slices() of a DexRep policy, in order
+# observation_slices() of a DexRep policy, in order, then of the partial-cloud groups
+FEATURE_SETS = ("prop", "surface", "occupancy", "localgeo", "surface_partial", "occupancy_partial", "localgeo_partial")
 # per-episode outcomes (extras["log"], eval.py): the paper's success rate is goal_reached_rate (docs/paper_fidelity.md)
 METRICS = ("goal_reached_rate", "goals_per_episode", "final_pose_rate", "fall_rate")
 
@@ -204,7 +208,7 @@ def _env_cfg(hand: str = "shadow", real_size: bool = False) -> ReorientEnvCfg:
 
 
 def _agent(preset: str, env_cfg: ReorientEnvCfg):
-    return agents.ppo(preset, OBS_PRESETS[env_cfg.obs])
+    return agents.for_groups(preset, OBS_PRESETS[env_cfg.obs])
 
 
 _COMMON = dict(env=ReorientEnv, agent=_agent, hands=tuple(PALM_UP), obs_presets=OBS_PRESETS, presets=agents.PRESETS,

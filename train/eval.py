@@ -29,7 +29,7 @@ import torch
 from dexrep_warp import cli
 from dexrep_warp.cli import checked_main
 from dexrep_warp.configs import apply_overrides, from_dict
-from dexrep_warp.rl import RunnerCfg
+from dexrep_warp.rl import runner_cfg_from_dict
 from dexrep_warp.runs import RunError, read_checkpoint, read_run_config, runner_class, write_json_atomic
 
 
@@ -89,18 +89,7 @@ def evaluate_split(spec, run_config: dict, checkpoint: str, split: str, per_obje
     env_cfg.num_envs, env_cfg.objects = per_object * len(names), None
     env_cfg.scene.redraw_objects = False  # env e keeps object e % len(names) for the whole evaluation
     env = spec.env(env_cfg)
-    agent = from_dict(RunnerCfg, run_config["agent"], f"{checkpoint}: run_config.json agent")
-    runner = runner_class(agent.class_name)(env, agent.to_rsl_rl(seed=seed), log_dir=None, device=device)
-    try:
-        runner.load(
-            checkpoint,
-            load_cfg={"actor": True, "critic": False, "optimizer": False, "iteration": False},
-            map_location=device,
-        )  # a GPU-trained checkpoint evaluates on the CPU too
-    except RuntimeError as e:  # a state dict of another network
-        raise RunError(f"--checkpoint {checkpoint}: does not fit the policy its run_config.json describes "
-                       f"({str(e).splitlines()[0][:100]})") from None  # fmt: skip
-    policy = runner.get_inference_policy(device)
+    policy = load_policy(env, run_config, checkpoint, device, seed)
     cuts = feature_cuts(env.observation_slices(), list(shuffle))
     E = env.num_envs
     finished = torch.zeros(E, dtype=torch.bool, device=env.device)
@@ -142,6 +131,19 @@ def evaluate_split(spec, run_config: dict, checkpoint: str, split: str, per_obje
     rows = [{"object": name, **stats(ids == k)} for k, name in enumerate(names)]
     summary = {"split": split, "objects": len(names), **stats(torch.ones_like(finished)), "obs_sha256": digests}
     return summary, rows
+
+
+def load_policy(env, run_config: dict, checkpoint: str, device: str, seed: int = 0):
+    """The checkpoint's deterministic policy on ``env``: the PPO actor, or a distilled student (the runner its
+    run_config.json names; a GPU-trained checkpoint loads on the CPU too)."""
+    agent = runner_cfg_from_dict(run_config["agent"], f"{checkpoint}: run_config.json agent")
+    runner = runner_class(agent.class_name)(env, agent.to_rsl_rl(seed=seed), log_dir=None, device=device)
+    try:
+        runner.load(checkpoint, load_cfg=dict(agent.policy_load), map_location=device)
+    except RuntimeError as e:  # a state dict of another network
+        raise RunError(f"--checkpoint {checkpoint}: does not fit the policy its run_config.json describes "
+                       f"({str(e).splitlines()[0][:100]})") from None  # fmt: skip
+    return runner.get_inference_policy(device)
 
 
 @dataclasses.dataclass

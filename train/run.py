@@ -5,6 +5,7 @@
     python train/run.py --task reorient --resume logs/reorient/RUN/model_400.pt --minutes 9
     python train/run.py --task reorient --set env.scene.solver.nconmax=200 agent.algorithm.entropy_coef=0.01
     python train/run.py --task TASK --preset dapg --demos DIR               # BC on demo pairs, then DAPG
+    python train/run.py --task reorient --obs dexrep_partial --teacher RUN/model_N.pt   # a partial-cloud student
 
 Every run gets its own folder, logs/<task>/<date>_<time>_<obs>_seed<seed>[_<run_name>]/ (or --log_dir, which must not
 hold another run): TensorBoard curves, checkpoints every save_interval iterations (written atomically),
@@ -13,6 +14,12 @@ encoders, both checked against the live policy. --resume continues a checkpoint 
 names the checkpoint); --max_iterations counts the iterations of this run, resumed or not. --minutes stops cleanly
 (checkpoint written) after that much training time. --video adds rollout videos (MP4 and GIF) every --video_interval
 env steps. Without a GPU (and without --device) it runs a small CPU configuration (4 envs, 2 iterations) and says so.
+
+An observation preset with partial-cloud groups (dexrep_partial: what a depth camera sees) trains a student by
+rsl-rl's distillation (dexrep_warp.rl.DistillationCfg) from --teacher, a PPO checkpoint of the same task trained on the
+teacher's groups (--obs dexrep): its actor config comes from the teacher's run_config.json, its weights and observation
+normaliser from the checkpoint; groups, hand, DexRep parameters and Local-Geo weights must match (a one-line error
+otherwise). --resume of a student takes --teacher again (the teacher's weights then come from the resumed checkpoint).
 
 A preset that learns from demonstrations (dexrep_warp.dapg; tasks/agents.py: dapg) takes --demos DIR, a folder of
 demo pairs (dexrep_warp.dapg.save_demo_pairs), read and checked before the env is built; a new run behaviour-clones
@@ -36,7 +43,8 @@ import torch
 
 from dexrep_warp import cli
 from dexrep_warp.cli import checked_main
-from dexrep_warp.configs import apply_overrides
+from dexrep_warp.configs import apply_overrides, from_dict
+from dexrep_warp.rl import DistillationCfg, ModelCfg
 from dexrep_warp.runs import (
     RUN_CONFIG,
     RunError,
@@ -50,7 +58,9 @@ from dexrep_warp.runs import (
 
 # a resumed run must feed the network what it was trained on
 RESUME_MUST_MATCH = ("task", "hand", "obs", "preset", "localgeo_encoder_sha256", "env.localgeo_mode", "env.obs_clip",
-                     "env.dexrep", "agent.actor", "agent.critic")  # fmt: skip
+                     "env.dexrep", "agent.actor", "agent.critic", "agent.student", "agent.teacher")  # fmt: skip
+# a teacher must see what it was trained on
+TEACHER_MUST_MATCH = ("task", "hand", "localgeo_encoder_sha256", "env.localgeo_mode", "env.obs_clip", "env.dexrep")
 
 
 @dataclasses.dataclass
@@ -91,6 +101,7 @@ def parse_args(argv=None):
     ap.add_argument("--log_dir", default=None, help="this folder instead (it must not hold another run)")
     ap.add_argument("--localgeo_mode", default=None, help="cached | per_step")
     ap.add_argument("--demos", default=None, help="folder of demo pairs, for a preset that learns from demos (dapg)")
+    ap.add_argument("--teacher", default=None, help="PPO checkpoint (model_N.pt) a partial-cloud student distils")
     ap.add_argument("--bc_epochs", type=int, default=None, help="BC pre-training epochs (the preset's: 150; 0: none)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="env.<field>=... / agent.<field>=...")
     ap.add_argument("--video", action="store_true", help="rollout videos of the training envs in <run>/videos/")
@@ -152,8 +163,35 @@ def build_config(args, spec):
                 raise ValueError(f"{flag}: preset {preset!r} learns from no demos; task {spec.name!r} has the presets "
                                  f"{list(spec.presets)}")  # fmt: skip
             extra[key] = value
+    if isinstance(cfg.agent, DistillationCfg):
+        if args.teacher is None:
+            raise ValueError(f"--obs {cfg.env.obs}: trains a student by distillation; pass --teacher RUN/model_N.pt, "
+                             f"a PPO checkpoint trained on {cfg.agent.obs_groups['teacher']}")  # fmt: skip
+        teacher = read_run_config(args.teacher, "--teacher")
+        if "actor" not in teacher["agent"]:
+            raise RunError(f"--teacher {args.teacher}: not a PPO run (runner {teacher['agent'].get('class_name')}); "
+                           "pass a checkpoint trained with PPO")  # fmt: skip
+        read_checkpoint(args.teacher, "--teacher")
+        cfg.agent.teacher = from_dict(ModelCfg, teacher["agent"]["actor"], f"--teacher {args.teacher}: agent.actor")
+    elif args.teacher is not None:
+        from dexrep_warp.tasks.agents import student_teacher_groups
+
+        partial = [o for o, g in spec.obs_presets.items() if student_teacher_groups(g)[0] != list(g)]
+        raise ValueError(f"--teacher: --obs {cfg.env.obs} trains no student; task {spec.name!r} distils into "
+                         f"{partial or 'none of its presets'}")  # fmt: skip
     apply_overrides(cfg, [a for a in args.set if a.startswith("agent.")])
     return cfg, cfg.env.obs, preset
+
+
+def check_teacher(path: str, run_config: dict, teacher_groups: list[str]) -> None:
+    """The teacher's run against the student's: the teacher's actor saw ``teacher_groups``, and the features were
+    computed as in this run (TEACHER_MUST_MATCH). A one-line RunError otherwise."""
+    old = read_run_config(path, "--teacher")
+    was = list(old["agent"].get("obs_groups", {}).get("actor", []))
+    if was != list(teacher_groups):
+        raise RunError(f"--teacher {path}: its actor saw {was} (--obs {old['obs']}); --obs {run_config['obs']} "
+                       f"distils a teacher of {list(teacher_groups)}: pass one trained on those groups")  # fmt: skip
+    check_same(path, "--teacher", old, run_config, TEACHER_MUST_MATCH, "train a teacher with these settings")
 
 
 def check_demo_folder(agent_cfg, preset: str) -> None:
@@ -199,6 +237,11 @@ def train(args):
     run_config = {"task": args.task, "hand": args.hand or spec.hands[0], "obs": obs, "preset": preset,
                   "seed": args.seed, "env": dataclasses.asdict(env_cfg), "agent": dataclasses.asdict(cfg.agent),
                   "localgeo_encoder_sha256": localgeo_digest(env_cfg, groups), "resumed_from": None}  # fmt: skip
+    distill = isinstance(cfg.agent, DistillationCfg)
+    if distill:
+        check_teacher(args.teacher, run_config, cfg.agent.obs_groups["teacher"])
+        teacher_iter = read_checkpoint(args.teacher, "--teacher").get("iter")
+        run_config["teacher"] = {"checkpoint": str(Path(args.teacher).resolve()), "iteration": teacher_iter}
     saved = None
     if args.resume:
         saved = read_checkpoint(args.resume, "--resume")
@@ -218,6 +261,13 @@ def train(args):
             torch.backends.cuda.matmul.allow_tf32 = True
             torch.backends.cudnn.allow_tf32 = True
         runner = runner_class(cfg.agent.class_name)(env, train_cfg, log_dir=str(log_dir), device=args.device)
+        if distill and saved is None:  # the teacher's actor weights and observation normaliser
+            try:
+                runner.load(args.teacher, load_cfg={"teacher": True, "iteration": False}, map_location=args.device)
+            except RuntimeError as e:  # a state dict of another network
+                raise RunError(f"--teacher {args.teacher}: does not fit the actor its run_config.json describes "
+                               f"({str(e).splitlines()[0][:100]})") from None  # fmt: skip
+            print(f"run.py: teacher {args.teacher} (iteration {run_config['teacher']['iteration']})")
         prepare_demos = getattr(runner.alg, "prepare_demos", None)  # an algorithm that learns from demos (DAPG)
         if prepare_demos is not None:
             # checks the demos against the env's observation groups; a new run behaviour-clones the actor on them
@@ -232,7 +282,7 @@ def train(args):
     write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now, once the env and the runner are built
     if saved is not None:
         with_optimizer = "optimizer_state_dict" in saved  # slim copies (train/slim_checkpoint.py) leave it out
-        load_cfg = {"actor": True, "critic": True, "optimizer": with_optimizer, "iteration": True}
+        load_cfg = {**type(cfg.agent).resume_load, "optimizer": with_optimizer}
         runner.load(args.resume, load_cfg=load_cfg, map_location=args.device)
         note = "" if with_optimizer else "; no optimizer state in it: Adam starts afresh"
         print(f"run.py: resumed from {args.resume} (iteration {runner.current_learning_iteration}){note}")
@@ -255,22 +305,26 @@ def train(args):
 
 
 def check_resume(path: str, run_config: dict) -> None:
-    old = read_run_config(path, "--resume")
+    check_same(path, "--resume", read_run_config(path, "--resume"), run_config, RESUME_MUST_MATCH, "start a new run")
+
+
+def check_same(path: str, what: str, old: dict, run_config: dict, keys, otherwise: str) -> None:
+    """Each of ``keys`` the same in the checkpoint's run config ``old`` and this run's, or a one-line RunError."""
 
     def get(cfg, key):
         for part in key.split("."):
             cfg = cfg.get(part) if isinstance(cfg, dict) else None
         return cfg
 
-    for key in RESUME_MUST_MATCH:
+    for key in keys:
         was, now = get(old, key), get(run_config, key)
         if _plain(was) != _plain(now):
             flag = {"task": "--task", "hand": "--hand", "obs": "--obs", "preset": "--preset",
                     "localgeo_encoder_sha256": "--set env.localgeo_encoder=<the weights it was trained with>"}.get(
                         key, f"--set {key}=...")  # fmt: skip
             shown = lambda v: repr(v) if len(repr(v)) < 80 else repr(v)[:77] + "..."  # noqa: E731
-            raise RunError(f"--resume {path}: trained with {key}={shown(was)}, this run has {key}={shown(now)}; pass "
-                           f"{flag} to match, or start a new run")  # fmt: skip
+            raise RunError(f"{what} {path}: trained with {key}={shown(was)}, this run has {key}={shown(now)}; pass "
+                           f"{flag} to match, or {otherwise}")  # fmt: skip
 
 
 def _plain(v):
@@ -363,7 +417,7 @@ def export_and_check(runner, env, log_dir: Path) -> None:
     policy = runner.alg.get_policy()
     policy.eval()
     obs = env.get_observations()
-    groups = runner.cfg["obs_groups"]["actor"]
+    groups = policy.obs_groups  # the actor's, or a student's
     x = torch.cat([obs[g] for g in groups], dim=-1)
     tf32, torch.backends.cuda.matmul.allow_tf32 = torch.backends.cuda.matmul.allow_tf32, False  # full fp32 here
     try:
