@@ -59,7 +59,7 @@ def write_json_atomic(path: Path, data: dict) -> None:
 
 def read_checkpoint(path: str | Path, flag: str) -> dict:
     """The checkpoint's contents (on the CPU), or a one-line RunError naming it (missing, truncated, not a torch file,
-    not an rsl-rl checkpoint)."""
+    not an rsl-rl checkpoint: neither a PPO actor nor a distilled student)."""
     path = Path(path)
     if not path.is_file():
         raise RunError(f"{flag} {path}: no such checkpoint")
@@ -68,8 +68,8 @@ def read_checkpoint(path: str | Path, flag: str) -> dict:
     except Exception as e:  # torch raises EOFError, RuntimeError, UnpicklingError, ... for broken files
         first = (str(e).splitlines() or [type(e).__name__])[0][:120]
         raise RunError(f"{flag} {path}: not a readable checkpoint (truncated or not a torch file: {first})") from None
-    if not isinstance(saved, dict) or "actor_state_dict" not in saved:
-        raise RunError(f"{flag} {path}: not an rsl-rl checkpoint (no actor_state_dict)")
+    if not isinstance(saved, dict) or not {"actor_state_dict", "student_state_dict"} & set(saved):
+        raise RunError(f"{flag} {path}: not an rsl-rl checkpoint (no actor_state_dict, nor a student's)")
     return saved
 
 

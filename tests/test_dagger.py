@@ -147,7 +147,7 @@ def test_distillation_writes_a_student_checkpoint_with_the_teacher_unchanged(dis
     for k, v in taught["actor_state_dict"].items():
         torch.testing.assert_close(saved["teacher_state_dict"][k], v, rtol=0, atol=0, msg=k)
     assert "encoders.dexrep_partial.linear.weight" in saved["student_state_dict"]
-    assert saved["student_state_dict"]["obs_normalizer._count"] > 0  # updated from the student's rollouts
+    assert saved["student_state_dict"]["obs_normalizer.count"] == 2 * 4  # its rollout: 2 envs x 4 steps
     cfg = json.loads((root / "student" / "run_config.json").read_text())
     assert cfg["obs"] == "dexrep_partial" and cfg["teacher"]["checkpoint"] == str(teacher.resolve())
     assert cfg["agent"]["class_name"] == "DistillationRunner"

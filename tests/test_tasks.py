@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -10,8 +12,9 @@ from dexrep_warp import quat
 from dexrep_warp.assets import manifest as mf
 from dexrep_warp.features import resolve_links
 from dexrep_warp.hands import get_hand, hand_names
-from dexrep_warp.rl import RunnerCfg
-from dexrep_warp.tasks import get_task, task_names
+from dexrep_warp.rl import DistillationCfg, RunnerCfg
+from dexrep_warp.runs import runner_class
+from dexrep_warp.tasks import agents, get_task, task_names
 
 # the authors' layouts for the Shadow hand; the same layouts for another hand's joints, fingertips and actions
 PROP = {
@@ -21,13 +24,12 @@ PROP = {
     ("reorient", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("reorient_real", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
 }
+TEACHER = {"reorient": "dexrep", "reorient_real": "dexrep", "handover": "dual"}  # the partial presets' teachers
 CASES = [(t, h, o) for t in task_names() for h in get_task(t).hands for o in get_task(t).obs_presets]
 
 
 @pytest.mark.parametrize("task,hand,obs", CASES, ids=["-".join(c) for c in CASES])
 def test_every_task_builds_steps_and_observes_what_its_agent_expects(task, hand, obs, rng):
-    from rsl_rl.runners import OnPolicyRunner
-
     spec = get_task(task)
     cfg = spec.env_cfg(hand=hand)
     cfg.device, cfg.num_envs, cfg.obs = "cpu", 2, obs
@@ -48,11 +50,18 @@ def test_every_task_builds_steps_and_observes_what_its_agent_expects(task, hand,
         assert done.dtype == torch.bool and set(extras) >= {"time_outs", "log"}
     assert set(env.last_episode) == set(spec.metrics)
     assert set(env.observation_slices()) <= set(spec.feature_sets)
-    # every preset's agent builds on this env's observations (rsl-rl resolves its classes from class_name)
+    # every preset's agent builds on this env's observations (rsl-rl resolves its classes from class_name): PPO, or
+    # for a preset with partial-cloud groups the distillation of a PPO teacher into a student
     for preset in spec.presets:
         agent = spec.agent(preset, cfg)
-        assert isinstance(agent, RunnerCfg)
-        runner = OnPolicyRunner(env, agent.to_rsl_rl(seed=0), log_dir=None, device="cpu")
+        student, teacher = agents.student_teacher_groups(groups)
+        if student == list(groups):
+            assert isinstance(agent, RunnerCfg)
+        else:
+            assert isinstance(agent, DistillationCfg)
+            assert agent.obs_groups == {"student": student, "teacher": teacher}
+            assert agent.teacher == spec.agent(preset, dataclasses.replace(cfg, obs=TEACHER[task])).actor
+        runner = runner_class(agent.class_name)(env, agent.to_rsl_rl(seed=0), log_dir=None, device="cpu")
         assert runner.alg.get_policy()(env.get_observations()).shape == (2, env.num_actions)
 
 

@@ -243,7 +243,11 @@ def test_bad_input_is_a_one_line_error_before_anything_is_built(trained, tmp_pat
     table = [
         (run.main, ["--task", "juggle", *cpu], "unknown task 'juggle'"),
         (run.main, ["--preset", "fast", *cpu], "--preset fast: task 'reorient' has ['tuned', 'isaaclab', 'paper']"),
-        (run.main, ["--obs", "everything", *cpu], "--obs everything: task 'reorient' has ['dexrep', 'base']"),
+        (
+            run.main,
+            ["--obs", "everything", *cpu],
+            "--obs everything: task 'reorient' has ['dexrep', 'base', 'dexrep_partial']",
+        ),
         (run.main, ["--hand", "robotiq", *cpu], "--hand robotiq: task 'reorient' has ['shadow', 'allegro']"),
         (run.main, ["--num_envs", "-5", *cpu], "--num_envs -5: give at least 1 env"),
         (run.main, ["--num_envs", "0", *cpu], "--num_envs 0: give at least 1 env"),
