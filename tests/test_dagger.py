@@ -183,7 +183,10 @@ def test_bad_teachers_are_one_line_errors(distilled, tmp_path, capsys):
     )
     one_line_error(capsys, run.main, [*partial, "--teacher", str(student)], "not a PPO run")
     one_line_error(
-        capsys, run.main, [*partial, "env.dexrep.sigma_max=0.2", "--teacher", str(teacher)], "trained with env.dexrep="
+        capsys,
+        run.main,
+        [*common, "env.dexrep.sigma_max=0.2", *partial[len(common) :], "--teacher", str(teacher)],
+        "trained with env.dexrep=",
     )
     # a teacher of other groups (a Base policy's run config beside the same weights)
     other = tmp_path / "base"
