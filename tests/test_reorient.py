@@ -62,7 +62,8 @@ def test_observation_groups_shapes_and_layout(env, rng):
     # the named feature sets (what eval.py --shuffle cuts) tile the groups exactly
     slices = env.observation_slices()
     assert list(slices) == ["prop", "surface", "occupancy", "localgeo"]
-    assert tuple(slices) == FEATURE_SETS  # eval.py checks --shuffle names against it before building an env
+    # eval.py checks --shuffle names against FEATURE_SETS before building an env; the partial ones need a student
+    assert tuple(slices) == tuple(s for s in FEATURE_SETS if "partial" not in s)
     widths = {k: obs[g][:, cols].shape[1] for k, (g, cols) in slices.items()}
     assert widths == {"prop": 211, "surface": 80, "occupancy": 1000, "localgeo": 1280}
     assert tuple(reward.shape) == (E,) and done.dtype == torch.bool
