@@ -267,8 +267,9 @@ def test_joint_order_matches_the_mujoco_model(env, rng):
         mujoco.mj_kinematics(m, d)
         for i, name in enumerate(sc.hands[0].body_names):
             np.testing.assert_allclose(sc.body_q[e, i, :3].numpy(), d.xpos[m.body(name).id], atol=2e-6, err_msg=name)
-    np.testing.assert_allclose(env._actions_of(torch.tensor(q[:, perm], dtype=torch.float32)).numpy(),
-                               demo_actions(q)[:, perm], atol=1e-5)  # fmt: skip
+    # demo_actions clips to [-1, 1]: a few joints' ranges reach past their actuators' control ranges
+    actions = env._actions_of(torch.tensor(q[:, perm], dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(np.clip(actions, -1, 1), demo_actions(q)[:, perm], atol=1e-5)
     env.reset()
 
 
