@@ -7,7 +7,7 @@ a goal position between them.
 The authors' scene in this model's frame: the throwing hand mounted as the asset places it, the catching hand 1 m
 along the throwing hand's fingers, turned by pi about z, so both palms face up and the fingers point at each other; a
 table under both, 0.4 m below the hand roots. The object starts on the throwing palm (+-1 cm, an Rx.Ry rotation); the
-goal is 0.25 m towards the catching hand, drawn once per episode with a random rotation. An episode ends after 75
+goal is 0.25 m towards the catching hand, its rotation drawn once per episode as the start's. An episode ends after 75
 steps or when the object falls 0.34 m below its start (the authors' z <= 0.2 with the start at 0.54).
 """
 
@@ -19,7 +19,7 @@ import torch
 
 from dexrep_warp import quat
 from dexrep_warp.config import DexRepConfig
-from dexrep_warp.tasks import TaskSpec, agents
+from dexrep_warp.tasks import TaskSpec, agents, mdp
 from dexrep_warp.tasks.hand_env import HandEnv, HandEnvCfg
 from dexrep_warp.tasks.scene import SceneCfg, TableCfg, mount
 
@@ -69,8 +69,10 @@ class HandoverEnvCfg(HandEnvCfg):
     scene: SceneCfg = dataclasses.field(default_factory=handover_scene)
     reset_position_noise: float = 0.01  # m, object start
     reset_dof_pos_noise: float = 0.2  # fraction of each joint's range
+    rotation_sampling: str = "authors"  # start and goal rotations (mdp.ROTATION_SAMPLERS): the authors' Rx.Ry
     goal_position_offset: tuple[float, float, float] = (0.0, -0.25, 0.0)  # goal position = start + this
     fall_depth: float = 0.34  # m below the start: the episode ends
+    vel_obs_scale: float = 0.2  # the object's angular velocity (the joint velocities go in unscaled, as theirs)
     force_obs_scale: float = 10.0
     reward: HandoverRewardCfg = dataclasses.field(default_factory=HandoverRewardCfg)
 
@@ -87,6 +89,9 @@ class HandoverEnv(HandEnv):
                              f"{[m.prefix for m in cfg.scene.hands]}")  # fmt: skip
         if cfg.reward.kind not in REWARDS:
             raise ValueError(f"HandoverEnv: reward.kind={cfg.reward.kind!r}; use one of {REWARDS}")
+        if cfg.rotation_sampling not in mdp.ROTATION_SAMPLERS:
+            raise ValueError(f"HandoverEnv: rotation_sampling={cfg.rotation_sampling!r}; use one of "
+                             f"{sorted(mdp.ROTATION_SAMPLERS)}")  # fmt: skip
         super().__init__(cfg, verbose)
 
     def _init_task(self) -> None:
@@ -103,8 +108,9 @@ class HandoverEnv(HandEnv):
         m = mask[:, None]
         hand_q = self._reset_hands(cfg.reset_dof_pos_noise)
         obj_pos = self._start + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
-        self._place(mask, hand_q, obj_pos, quat.random_quat_xy(E, self._gen, self.device))
-        self.goal_quat.copy_(torch.where(m, quat.random_quat(E, self._gen, self.device), self.goal_quat))
+        rotations = mdp.ROTATION_SAMPLERS[cfg.rotation_sampling]
+        self._place(mask, hand_q, obj_pos, rotations(E, self._gen, self.device))
+        self.goal_quat.copy_(torch.where(m, rotations(E, self._gen, self.device), self.goal_quat))
         self.reached.copy_(self.reached & ~mask)
 
     def _evaluate(self, unstable: torch.Tensor):
@@ -131,20 +137,24 @@ class HandoverEnv(HandEnv):
         return reward, fell, outcome, step_log
 
     def _task_observations(self) -> dict[str, torch.Tensor]:
-        """prop (338): per hand (throwing, catching) joint positions, velocities, 10 x actuator forces (24 each),
-        fingertip poses and velocities (5 x 13) and last actions (20); then the object's pose, linear and angular
-        velocity, the goal pose and the object-to-goal rotation (24). The authors' layout, each hand's fingertips its
-        own (their code read the catching hand's fingertips from the throwing hand)."""
+        """prop (338): per hand (throwing, catching) joint positions scaled to [-1, 1] over their ranges, velocities,
+        10 x actuator forces (24 each), fingertip poses and velocities (5 x 13) and last actions (20); then the object's
+        pose, linear and 0.2 x angular velocity, the goal pose and the object-to-goal rotation (24). The authors'
+        layout, each hand's fingertips its own (their code read the catching hand's fingertips from the throwing
+        hand)."""
         sc, cfg = self.scene, self.cfg
         parts = []
         for h, tips in zip(sc.hands, self._fingertips):
+            lo, hi = sc.hand_lower[h.dofs], sc.hand_upper[h.dofs]
+            q = 2.0 * (sc.joint_q[:, h.coords] - lo) / (hi - lo) - 1.0
             state = torch.cat([sc.body_q[:, tips], sc.body_qd[:, tips]], dim=-1).reshape(self.num_envs, -1)
             force = cfg.force_obs_scale * sc.qfrc_actuator[:, h.dofs]
-            parts += [sc.joint_q[:, h.coords], sc.joint_qd[:, h.dofs], force, state, self.actions[:, h.actuators]]
+            parts += [q, sc.joint_qd[:, h.dofs], force, state, self.actions[:, h.actuators]]
         obj = sc.body_q[:, sc.object_body]
         vel = sc.body_qd[:, sc.object_body]
         goal = torch.cat([self._goal_pos, self.goal_quat], dim=1)
-        parts += [obj, vel, goal, quat.quat_mul(obj[:, 3:7], quat.quat_conjugate(self.goal_quat))]
+        parts += [obj, vel[:, :3], cfg.vel_obs_scale * vel[:, 3:], goal,
+                  quat.quat_mul(obj[:, 3:7], quat.quat_conjugate(self.goal_quat))]  # fmt: skip
         return {"prop": torch.cat(parts, dim=1)}
 
     def video_overlay(self, worlds: int):

@@ -1,10 +1,16 @@
-"""Task terms shared by the hand tasks (the reorientation reward). Batched torch on the env's device."""
+"""Task terms shared by the hand tasks (rotation samplers, the reorientation reward). Batched torch on the env's
+device."""
 
 from __future__ import annotations
 
 import torch
 
+from dexrep_warp import quat
 from dexrep_warp.quat import rotation_distance
+
+# spawn and goal rotations: "authors" (their code's, from IsaacGymEnvs: a rotation about x times one about y, each angle
+# uniform in [-pi, pi]; not uniform on SO(3)) or "uniform" on SO(3) (the paper's text: "random rotation")
+ROTATION_SAMPLERS = {"uniform": quat.random_quat, "authors": quat.random_quat_xy}
 
 
 def reorient_reward(

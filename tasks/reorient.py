@@ -26,7 +26,6 @@ OBS_PRESETS = {
     "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy
     "base": ("prop",),  # the paper's Base: proprioception, object and goal state only
 }
-ROTATION_SAMPLERS = {"uniform": quat.random_quat, "authors": quat.random_quat_xy}
 FEATURE_SETS = ("prop", "surface", "occupancy", "localgeo")  # observation_slices() of a DexRep policy, in order
 # per-episode outcomes (extras["log"], eval.py): the paper's success rate is goal_reached_rate (docs/paper_fidelity.md)
 METRICS = ("goal_reached_rate", "goals_per_episode", "final_pose_rate", "fall_rate")
@@ -75,9 +74,9 @@ class ReorientEnv(HandEnv):
     split_task = "reorient"
 
     def __init__(self, cfg: ReorientEnvCfg, verbose: bool = True):
-        if cfg.rotation_sampling not in ROTATION_SAMPLERS:
+        if cfg.rotation_sampling not in mdp.ROTATION_SAMPLERS:
             raise ValueError(f"ReorientEnv: rotation_sampling={cfg.rotation_sampling!r}; use one of "
-                             f"{sorted(ROTATION_SAMPLERS)}")  # fmt: skip
+                             f"{sorted(mdp.ROTATION_SAMPLERS)}")  # fmt: skip
         if len(cfg.scene.hands) != 1:
             raise ValueError(f"ReorientEnv: one hand in scene.hands, got {len(cfg.scene.hands)}")
         super().__init__(cfg, verbose)
@@ -94,7 +93,7 @@ class ReorientEnv(HandEnv):
 
     def _random_rotations(self) -> torch.Tensor:
         """(E, 4) spawn or goal rotations, as ReorientEnvCfg.rotation_sampling says."""
-        return ROTATION_SAMPLERS[self.cfg.rotation_sampling](self.num_envs, self._gen, self.device)
+        return mdp.ROTATION_SAMPLERS[self.cfg.rotation_sampling](self.num_envs, self._gen, self.device)
 
     # ------------------------------------------------------------------------------------------ reset
     def _reset_task(self, mask: torch.Tensor) -> None:

@@ -44,7 +44,14 @@ def test_layout_and_the_two_hands(env):
                                                        "dexrep_catch": 1080, "localgeo_catch": 1280}  # fmt: skip
     assert env.num_actions == 40 and [h.actuators for h in sc.hands] == [slice(0, 20), slice(20, 40)]
     prop = obs["prop"].numpy()
+    lo, hi = sc.hand_lower.numpy(), sc.hand_upper.numpy()
+    for k, h in enumerate(sc.hands):  # joint positions scaled to [-1, 1] over each joint's range, as the authors'
+        q = sc.joint_q[:, h.coords].numpy().astype(np.float64)
+        scaled = 2.0 * (q - lo[h.dofs]) / (hi[h.dofs] - lo[h.dofs]) - 1.0
+        np.testing.assert_allclose(prop[:, 157 * k : 157 * k + 24], scaled, atol=1e-5)
     np.testing.assert_allclose(prop[:, 314:321], sc.body_q[:, sc.object_body].numpy(), atol=1e-6)  # object pose
+    vel = sc.body_qd[:, sc.object_body].numpy()  # linear, then 0.2 x angular velocity
+    np.testing.assert_allclose(prop[:, 321:327], np.concatenate([vel[:, :3], 0.2 * vel[:, 3:]], 1), atol=1e-6)
     np.testing.assert_allclose(prop[:, 327:334], torch.cat([env._goal_pos, env.goal_quat], 1).numpy(), atol=1e-6)
     for k, (h, tips) in enumerate(zip(sc.hands, env._fingertips)):  # each hand's own fingertips (157 per hand)
         np.testing.assert_allclose(prop[:, 157 * k + 72 : 157 * k + 79], sc.body_q[:, tips[0]].numpy(), atol=1e-6)
@@ -54,6 +61,9 @@ def test_layout_and_the_two_hands(env):
     start, goal = env._start[0], env._goal_pos[0]
     assert torch.linalg.norm(goal - catch_palm) < torch.linalg.norm(start - catch_palm) - 0.2
     assert goal[2] > catch_palm[2]
+    # start and goal rotations are the authors' Rx(a) Ry(b) = (sa cb, ca sb, sa sb, ca cb) (half-angles): z w = x y
+    for q in (env.goal_quat.numpy(), sc.body_q[:, sc.object_body, 3:7].numpy()):
+        np.testing.assert_allclose(q[:, 2] * q[:, 3], q[:, 0] * q[:, 1], atol=1e-6)
 
 
 def test_reward_sticky_success_and_the_final_pose(env):
