@@ -16,6 +16,7 @@ def test_manifest_lists_every_asset_and_split():
     objects = MANIFEST["objects"]
     assert sum(o["set"] == "ycb" for o in objects.values()) == 78
     assert sum(o["set"] == "grab" for o in objects.values()) == 50
+    assert [n for n, o in objects.items() if o["set"] == "openai"] == ["egg"]
     for entry in list(MANIFEST["robots"].values()) + list(objects.values()):
         assert (mf.ASSETS_DIR / entry["usd"]).is_file(), entry["usd"]
         assert entry["licence"]
@@ -23,6 +24,7 @@ def test_manifest_lists_every_asset_and_split():
     assert sizes["reorient"] == {"train": 25, "test": 12}
     assert sizes["handover"] == {"train": 9, "test": 8}
     assert sizes["grasp"]["train"] == 40 and sizes["grasp"]["test"] == 10
+    assert MANIFEST["splits"]["handover_egg"] == {"train": ["egg"], "test": ["egg"]}
     assert MANIFEST["splits"] == mf.choose_splits(objects), "splits must follow the stored rule"
     assert mf.split_objects("reorient", "train") == MANIFEST["splits"]["reorient"]["train"]
     with pytest.raises(ValueError, match="unknown task 'juggle'"):
@@ -37,6 +39,42 @@ def test_object_clouds_lie_on_their_meshes():
         assert points.shape == (2048, 3)
         np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
         assert np.abs(points).max() <= 0.5 * max(objects[name]["extents"]) * 1.8
+
+
+def test_the_egg_is_the_openai_ellipsoid():
+    """The egg against its source geom (gymnasium-robotics' manipulate_egg.xml, read here as plain XML): its extents,
+    its visual vertices and 2048-point cloud on the ellipsoid (x/a)^2 + (y/b)^2 + (z/c)^2 = 1 (the cloud on the flat
+    faces: at most 1 % inside), normals along the ellipsoid's, one convex part that MuJoCo keeps whole."""
+    import xml.etree.ElementTree as ET
+
+    from pxr import Usd, UsdGeom
+
+    from dexrep_warp.assets import sources
+
+    egg = MANIFEST["objects"]["egg"]
+    (src,) = sources.geom_objects()
+    geom = next(g for g in ET.parse(src.mjcf).iter("geom") if g.get("name") == src.geom)
+    assert geom.get("type") == "ellipsoid" and egg["source"]["geom"]["type"] == "ellipsoid"
+    axes = np.array([float(x) for x in geom.get("size").split()])
+    np.testing.assert_allclose(egg["extents"], 2.0 * axes, atol=1e-6)
+    np.testing.assert_allclose(egg["source"]["origin_offset"], 0.0, atol=1e-9)  # the geom is centred in its body
+    assert egg["mass"] == pytest.approx(500.0 * egg["volume"])  # the YCB objects' density, Bi-DexHands' egg's too
+    assert abs(egg["volume"] / (4.0 / 3.0 * np.pi * axes.prod()) - 1.0) < 0.01
+    f = lambda p: ((p / axes) ** 2).sum(axis=1)  # noqa: E731
+    stage = Usd.Stage.Open(str(mf.ASSETS_DIR / egg["usd"]))
+    root = stage.GetDefaultPrim().GetPath()
+    visual = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(root.AppendPath("visual"))).GetPointsAttr().Get())
+    np.testing.assert_allclose(f(visual), 1.0, atol=1e-6)  # float32 vertices
+    np.testing.assert_allclose(visual.max(axis=0) - visual.min(axis=0), 2.0 * axes, atol=1e-6)
+    points, normals = read_surface_points(mf.ASSETS_DIR / egg["usd"])
+    assert points.shape == (2048, 3)
+    assert 0.99 < f(points).min() and f(points).max() < 1.0 + 1e-6
+    along = points / axes**2  # the gradient of f: the ellipsoid's outward normal
+    cos = (normals * along).sum(axis=1) / np.linalg.norm(along, axis=1)
+    assert cos.min() > 0.99, cos.min()
+    (part,) = [p for p in Usd.PrimRange(stage.GetPrimAtPath(root.AppendPath("collision"))) if p.IsA(UsdGeom.Mesh)]
+    n_vertices = len(UsdGeom.Mesh(part).GetPointsAttr().Get())
+    assert part.GetAttribute("mjc:maxhullvert").Get() == n_vertices == 642  # not Newton's 64-vertex cap
 
 
 @pytest.mark.parametrize("robot", ["shadow_hand", "adroit_hand", "allegro_hand", "shadow_hand_e3m5"])

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 import warp as wp
+from scipy.spatial.transform import Rotation
 
 from dexrep_warp.assets import manifest as mf
-from dexrep_warp.assets.objects import convert_object, read_surface_points
+from dexrep_warp.assets.objects import convert_object, geom_mesh, read_surface_points
 
 
 @pytest.fixture(scope="module")
@@ -187,3 +188,30 @@ def test_flat_mesh_is_a_one_line_error(tmp_path):
     _, box = _box(tmp_path)
     with pytest.raises(ValueError, match=r"parts\[1\] encloses no volume"):
         convert_object(tmp_path / "box.stl", tmp_path / "box.usda", parts=[box, flat])
+
+
+def test_an_ellipsoid_geom_is_meshed_on_its_surface(tmp_path, rng):
+    """geom_mesh on a fresh random ellipsoid posed in its body: every vertex on the ellipsoid (the numpy equation in
+    the geom's frame), the axis points among them, a closed convex mesh of about its volume; bad input is one line."""
+    size, pos = rng.uniform(0.01, 0.06, 3), rng.uniform(-0.05, 0.05, 3)
+    rot = Rotation.random(random_state=int(rng.integers(1 << 30)))
+    quat = np.roll(rot.as_quat(), 1)  # MJCF's (w, x, y, z)
+    mjcf = tmp_path / "egg.xml"
+    text = lambda v: " ".join(f"{x:.17g}" for x in v)  # noqa: E731
+    mjcf.write_text(
+        f'<mujoco><worldbody><body name="b"><geom name="egg" type="ellipsoid" size="{text(size)}" pos="{text(pos)}" '
+        f'quat="{text(quat)}"/><geom name="box" type="box" size="0.01 0.01 0.01"/></body></worldbody></mujoco>'
+    )
+    mesh, params = geom_mesh(mjcf, "egg")
+    local = rot.inv().apply(mesh.vertices - pos)
+    np.testing.assert_allclose(((local / size) ** 2).sum(axis=1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.abs(local).max(axis=0), size, rtol=1e-9)
+    assert mesh.is_watertight and mesh.is_convex and len(mesh.vertices) == 642
+    assert abs(mesh.volume / (4.0 / 3.0 * np.pi * size.prod()) - 1.0) < 0.01
+    assert params["type"] == "ellipsoid" and np.allclose(params["size"], size) and np.allclose(params["pos"], pos)
+    for args, match in (((mjcf, "box"), "geom 'box' of .*egg.xml is a box; only ellipsoid geoms are meshed"),
+                        ((mjcf, "yolk"), "egg.xml has no geom named 'yolk'"),
+                        ((tmp_path / "none.xml", "egg"), "MJCF file not found")):  # fmt: skip
+        with pytest.raises(ValueError, match=match) as err:
+            geom_mesh(*args)
+        assert "\n" not in str(err.value)

@@ -18,11 +18,11 @@ import trimesh
 
 from dexrep_warp.assets import manifest as mf
 from dexrep_warp.assets import sources
-from dexrep_warp.assets.objects import convert_object, load_mesh
+from dexrep_warp.assets.objects import convert_object, geom_mesh, load_mesh
 
 CONVERTER_VERSION = 2  # bump when the output of a converter changes: build-all then redoes everything
 GRASP_MASS_KG = 0.5  # the paper's grasping objects
-YCB_DENSITY = 500.0  # kg/m^3 for in-hand objects (a 7 cm cube weighs 0.17 kg)
+YCB_DENSITY = 500.0  # kg/m^3 for in-hand objects (a 7 cm cube weighs 0.17 kg; Bi-DexHands' egg density too)
 
 
 def _digest(paths) -> str:
@@ -43,34 +43,45 @@ def _progress(k: int, n: int, name: str, t0: float, note: str = ""):
 
 
 def build_objects(out: Path, previous: dict, force: bool, cache_dir: Path) -> dict:
-    items = sources.ycb_objects() + sources.grab_objects()
+    items = sources.ycb_objects() + sources.grab_objects() + sources.geom_objects()
     entries, t0 = {}, time.time()
     for k, src in enumerate(items):
         usd = out / "objects" / src.set / f"{src.name}.usdc"
-        files = list(src.mesh_files) + list(src.part_files)
+        geom = isinstance(src, sources.GeomSource)
+        files = [src.mjcf] if geom else list(src.mesh_files) + list(src.part_files)
         digest = _digest(files)
         old = previous.get(src.name)
         _progress(k, len(items), src.name, t0)
         if not force and old and old.get("digest") == digest and usd.is_file():
             entries[src.name] = old
             continue
-        if len(src.mesh_files) > 1:
+        source = {"package": src.package, "files": [p.name for p in files], "licence": src.licence}
+        parts = None
+        if geom:  # a primitive: its mesh is the one convex part, collided with whole
+            mesh, source["geom"] = geom_mesh(src.mjcf, src.geom)
+            mesh_path = cache_dir / f"{src.name}_geom.stl"
+            mesh_path.parent.mkdir(parents=True, exist_ok=True)
+            mesh.export(mesh_path)
+            parts = [mesh]
+        elif len(src.mesh_files) > 1:
             mesh_path = cache_dir / f"{src.name}_visual.stl"
             mesh_path.parent.mkdir(parents=True, exist_ok=True)
             trimesh.util.concatenate([load_mesh(p) for p in src.mesh_files]).export(mesh_path)
         else:
             mesh_path = src.mesh_files[0]
-        parts = [load_mesh(p) for p in src.part_files] or None
+        if not geom:
+            parts = [load_mesh(p) for p in src.part_files] or None
         report = convert_object(
             mesh_path,
             usd,
             name=src.name,
-            source={"package": src.package, "files": [p.name for p in files], "licence": src.licence},
+            source=source,
             category=src.set,
             mass=GRASP_MASS_KG if src.set == "grab" else None,
             density=YCB_DENSITY,
             parts=parts,
             cache_dir=cache_dir / "coacd",
+            full_hulls=geom,
         )
         entry = dict(report.__dict__, set=src.set, licence=src.licence, digest=digest)
         entry["usd"] = str(usd.relative_to(out))
@@ -132,7 +143,11 @@ def write_attribution(out: Path, robots: dict, objects: dict) -> None:
     lines = ["# Attribution", "", "Converted by `dexrep-usd build-all` from files shipped in pip packages.", ""]
     lines += ["## Robots", "", "| asset | source | licence |", "|---|---|---|"]
     lines += [f"| {n} | {r['source']['package']}: {r['source']['mjcf']} | {r['licence']} |" for n, r in robots.items()]
-    for set_name, title in (("ycb", "YCB objects"), ("grab", "GRAB objects")):
+    for set_name, title in (
+        ("ycb", "YCB objects"),
+        ("grab", "GRAB objects"),
+        ("openai", "OpenAI hand-manipulation objects"),
+    ):
         names = sorted(n for n, o in objects.items() if o["set"] == set_name)
         if names:
             first = objects[names[0]]

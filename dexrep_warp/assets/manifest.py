@@ -26,6 +26,10 @@ SPLIT_RULES = {
         "the other families to train until it holds 25, so no test object shares a family with a train object"
     ),
     "handover": "as reorient with max extent 0.05-0.20 m, seed 1 -> 9 train, 8 test",
+    "handover_egg": (
+        "the OpenAI egg alone, train = test: the object of Bi-DexHands' published ShadowHandOver curve, the "
+        "handover's known-good check"
+    ),
     "grasp": (
         "GRAB objects (50): mug and coffeemug (identical meshes) in train; the other 48 shuffled (seed 2) "
         "-> 10 test, the rest train (40 in all); every YCB object of max extent <= 0.25 m is a second unseen set"
@@ -76,6 +80,8 @@ def choose_splits(objects: dict[str, dict]) -> dict[str, dict[str, list[str]]]:
         "reorient": _family_split([n for n in ycb if 0.04 <= extent(n) <= 0.18], 25, 12, SPLIT_SEED, "reorient"),
         "handover": _family_split([n for n in ycb if 0.05 <= extent(n) <= 0.20], 9, 8, SPLIT_SEED + 1, "handover"),
     }
+    if "egg" in objects:
+        splits["handover_egg"] = {"train": ["egg"], "test": ["egg"]}
     if len(grab) != 50:
         raise ValueError(f"expected the 50 GRAB objects, found {len(grab)}")
     # mug and coffeemug are the same mesh: both stay in train so that test is truly unseen

@@ -113,6 +113,43 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0) -> trimesh.Trimesh:
     return mesh
 
 
+ICOSPHERE_SUBDIVISIONS = 3  # 642 vertices, 1280 faces: face centres at most 0.45 % (of the semi-axes) inside
+
+
+def geom_mesh(mjcf_path: str | os.PathLike, geom: str,
+              subdivisions: int = ICOSPHERE_SUBDIVISIONS) -> tuple[trimesh.Trimesh, dict]:  # fmt: skip
+    """A triangle mesh of the primitive geom ``geom`` of an MJCF file, in its body's frame, and the geom's parameters
+    as MuJoCo compiles them (defaults and includes resolved).
+
+    Ellipsoids (USD has no ellipsoid primitive): an icosphere scaled to the semi-axes, so every vertex lies on the
+    ellipsoid, the six axis points among them (the bounding box is the ellipsoid's); posed by the geom's pos and quat.
+    """
+    import mujoco
+
+    path = Path(mjcf_path)
+    if not path.is_file():
+        raise ValueError(f"MJCF file not found: {path}")
+    try:
+        m = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        raise ValueError(f"cannot compile {path}: {exc}".splitlines()[0]) from None
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom)
+    if g < 0:
+        raise ValueError(f"{path} has no geom named {geom!r}")
+    kind = mujoco.mjtGeom(int(m.geom_type[g])).name.removeprefix("mjGEOM_").lower()
+    if kind != "ellipsoid":
+        raise ValueError(f"geom {geom!r} of {path} is a {kind}; only ellipsoid geoms are meshed")
+    size, pos, quat = (np.asarray(a[g], dtype=np.float64) for a in (m.geom_size, m.geom_pos, m.geom_quat))
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
+    mesh.apply_transform(np.diag([*size, 1.0]))
+    pose = trimesh.transformations.quaternion_matrix(quat)  # MuJoCo's (w, x, y, z), as trimesh's
+    pose[:3, 3] = pos
+    mesh.apply_transform(pose)
+    params = {"name": geom, "type": kind, "size": size.tolist(), "pos": pos.tolist(), "quat": quat.tolist(),
+              "mesh": f"icosphere, {subdivisions} subdivisions ({len(mesh.vertices)} vertices)"}  # fmt: skip
+    return mesh, params
+
+
 def mesh_hash(mesh: trimesh.Trimesh, params: dict) -> str:
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
@@ -165,12 +202,15 @@ def convert_object(
     parts: list[trimesh.Trimesh] | None = None,
     cache_dir: str | os.PathLike | None = None,
     coacd_options: dict | None = None,
+    full_hulls: bool = False,
 ) -> ObjectReport:
     """Convert one mesh into a Newton-ready rigid-object USD.
 
     mass: total mass in kg (the paper uses 0.5 kg for grasping); None uses ``density`` (kg/m^3).
     parts: convex collision parts in the mesh's frame (e.g. shipped with the source); None runs CoACD with
         COACD_DEFAULTS updated by ``coacd_options`` (its run time varies a lot from mesh to mesh).
+    full_hulls: author each part's hull vertex count as ``mjc:maxhullvert``, so that MuJoCo collides with the whole
+        hull; unauthored, Newton caps it at 64 vertices (fine for CoACD parts, coarse for a smooth shape: the egg).
     """
     from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
 
@@ -263,6 +303,8 @@ def convert_object(
         g = add_mesh(f"/{prim_name}/collision/part_{k}", part, purpose=UsdGeom.Tokens.guide)
         UsdPhysics.CollisionAPI.Apply(g.GetPrim())
         UsdPhysics.MeshCollisionAPI.Apply(g.GetPrim()).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
+        if full_hulls:
+            g.GetPrim().CreateAttribute("mjc:maxhullvert", Sdf.ValueTypeNames.Int).Set(len(props[k].vertices))
         UsdShade.MaterialBindingAPI.Apply(g.GetPrim()).Bind(material, UsdShade.Tokens.weakerThanDescendants, "physics")
     cloud = UsdGeom.Points.Define(stage, f"/{prim_name}/surface_points")
     cloud.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
