@@ -33,6 +33,7 @@ _TASKS = {
     "reorient": "dexrep_warp.tasks.reorient",
     "reorient_real": "dexrep_warp.tasks.reorient",
     "handover": "dexrep_warp.tasks.handover",
+    "handover_egg": "dexrep_warp.tasks.handover",
 }
 
 

@@ -9,11 +9,15 @@ along the throwing hand's fingers, turned by pi about z, so both palms face up a
 table under both, 0.4 m below the hand roots. The object starts on the throwing palm (+-1 cm, an Rx.Ry rotation); the
 goal is 0.25 m towards the catching hand, its rotation drawn once per episode as the start's. An episode ends after 75
 steps or when the object falls 0.34 m below its start (the authors' z <= 0.2 with the start at 0.54).
+
+``handover_egg`` is the same env as Bi-DexHands' ShadowHandOver, whose PPO curve is published (the known-good check,
+docs/paper_fidelity.md): the OpenAI egg at its real size, their success test and PPO, 2048 envs, Base observations.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -165,6 +169,12 @@ class HandoverEnv(HandEnv):
         return self.goal_quat[:n], captions
 
 
+class HandoverEggEnv(HandoverEnv):
+    """The handover on the ``handover_egg`` split (the egg alone): Bi-DexHands' ShadowHandOver."""
+
+    split_task = "handover_egg"
+
+
 # ------------------------------------------------------------------------------------------------- registry
 def _env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
     cfg = HandoverEnvCfg()
@@ -174,6 +184,41 @@ def _env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
 
 def _agent(preset: str, env_cfg: HandoverEnvCfg):
     return agents.ppo(preset, OBS_PRESETS[env_cfg.obs], hidden_dims=(1024, 1024, 512))
+
+
+# Bi-DexHands' ShadowHandOver (PKU-MARL/DexterousHands: tasks/shadow_hand_over.py, cfg/ShadowHandOver.yaml), which the
+# authors' handover code derives from: the same scene, start, goal, reward exp(-0.2 (50 d + theta)), fall reset at z <=
+# 0.2, 75 steps and noises. Theirs differs in the object, the success test and the table, set here:
+EGG_MASS = 500.0 * 4.0 / 3.0 * math.pi * 0.03 * 0.03 * 0.04  # kg: their object density x the egg's volume (75 g)
+EGG_SUCCESS_TOLERANCE = 0.03  # m: their sticky success flag is d < 0.03 (the authors' code: 0.02)
+EGG_OBS_PRESETS = {"base": OBS_PRESETS["base"], **OBS_PRESETS}  # the published run's: no DexRep
+EGG_PRESETS = ("bidexhands", *agents.PRESETS)
+BIDEXHANDS_INIT_STD = 0.64  # their 0.8 is passed to MultivariateNormal as scale_tril of the variance: std 0.8^2
+
+
+def _egg_env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
+    """The handover with Bi-DexHands' egg (real size, 75 g) and success tolerance, no table (theirs has the ground
+    alone, 0.5 m below the hand roots; the fall reset, 0.3 m below them, comes before either), 2048 envs and Base
+    observations as in the published run."""
+    cfg = _env_cfg(hand)
+    cfg.num_envs, cfg.obs = 2048, "base"
+    cfg.scene.table = None
+    cfg.scene.object_scale, cfg.scene.object_mass = "real", EGG_MASS
+    cfg.reward.success_tolerance = EGG_SUCCESS_TOLERANCE
+    return cfg
+
+
+def _egg_agent(preset: str, env_cfg: HandoverEnvCfg):
+    """``bidexhands`` (the default): the published run's PPO (cfg/ppo/config.yaml), which is the authors' ``paper``
+    recipe (8 steps, lr 3e-4 adaptive, gamma 0.96, no entropy, value coefficient 2 unclipped) on the handover's MLP
+    [1024, 1024, 512], fed the raw observation (no group encoder: theirs is a plain MLP), with the initial std their
+    code really had (BIDEXHANDS_INIT_STD). The other presets are the handover's."""
+    if preset != "bidexhands":
+        return _agent(preset, env_cfg)
+    cfg = _agent("paper", env_cfg)
+    cfg.actor.distribution.init_std = BIDEXHANDS_INIT_STD
+    cfg.actor.encoder_dim = cfg.critic.encoder_dim = 0
+    return cfg
 
 
 TASKS = {
@@ -187,5 +232,16 @@ TASKS = {
         presets=agents.PRESETS,
         metrics=METRICS,
         feature_sets=FEATURE_SETS,
-    ),  # fmt: skip
+    ),
+    "handover_egg": TaskSpec(
+        name="handover_egg",
+        env_cfg=_egg_env_cfg,
+        env=HandoverEggEnv,
+        agent=_egg_agent,
+        hands=("shadow",),
+        obs_presets=EGG_OBS_PRESETS,
+        presets=EGG_PRESETS,
+        metrics=METRICS,
+        feature_sets=FEATURE_SETS,
+    ),
 }

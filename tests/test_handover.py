@@ -105,3 +105,58 @@ def test_a_dropped_object_ends_the_episode_and_so_does_the_time_limit(env):
     # both re-spawned on the throwing palm, a new episode
     assert (env.episode_length_buf == 0).all()
     assert (sc.body_q[:, sc.object_body, :3] - env._start).abs().max() <= env.cfg.reset_position_noise + 1e-5
+
+
+@pytest.fixture(scope="module")
+def egg_env():
+    spec = get_task("handover_egg")
+    cfg = spec.env_cfg()
+    cfg.device, cfg.num_envs = "cpu", E
+    return spec.env(cfg, verbose=False)
+
+
+def test_the_egg_task_is_bidexhands_handover_with_the_egg_at_its_real_size(egg_env):
+    from rsl_rl.runners import OnPolicyRunner
+
+    from dexrep_warp.tasks import handover
+
+    env, sc = egg_env, egg_env.scene
+    spec = get_task("handover_egg")
+    default = spec.env_cfg()
+    assert (default.num_envs, default.obs) == (2048, "base")  # the published run's
+    assert spec.presets[0] == "bidexhands" and next(iter(spec.obs_presets)) == "base"  # run.py's defaults
+    assert sc.object_names == mf.split_objects("handover_egg", "test") == ["egg"] and sc.object_scales == [1.0]
+    assert sc.cfg.table is None and env.cfg.reward.success_tolerance == 0.03
+    # Bi-DexHands' density (500 kg/m^3) x the ellipsoid's volume, whatever the mesh's volume
+    a, b, c = mf.load_manifest()["objects"]["egg"]["source"]["geom"]["size"]
+    mass = sc.model.body_mass.numpy().reshape(E, -1)[:, sc.object_body]
+    np.testing.assert_allclose(mass, 500.0 * 4.0 / 3.0 * np.pi * a * b * c, rtol=1e-6)
+    # MuJoCo collides with the egg's whole 642-vertex hull, at its real size (semi-axes 3 and 4 cm)
+    mj = sc.solver.mj_model
+    (geom,) = [g for g in range(mj.ngeom) if mj.geom_bodyid[g] == mj.nbody - 1]
+    mesh = mj.geom_dataid[geom]
+    assert mj.mesh_graph[mj.mesh_graphadr[mesh]] == 642
+    v0, n = mj.mesh_vertadr[mesh], mj.mesh_vertnum[mesh]
+    np.testing.assert_allclose(np.ptp(mj.mesh_vert[v0 : v0 + n], axis=0), [2 * a, 2 * b, 2 * c], atol=1e-6)
+    assert {k: v.shape[1] for k, v in env.get_observations().items()} == {"prop": 338}
+    # the bidexhands preset: the raw 338 values into Bi-DexHands' MLP [1024, 1024, 512], their initial std 0.8^2
+    runner = OnPolicyRunner(env, spec.agent("bidexhands", env.cfg).to_rsl_rl(seed=0), log_dir=None, device="cpu")
+    actor = runner.alg.get_policy()
+    weights = [p.shape for k, p in actor.state_dict().items() if k.startswith("mlp.") and k.endswith(".weight")]
+    assert weights == [(1024, 338), (1024, 1024), (512, 1024), (40, 512)]
+    assert torch.allclose(actor.distribution.std_param, torch.full((40,), handover.BIDEXHANDS_INIT_STD))
+
+
+def test_the_egg_reward_and_bidexhands_success_tolerance(egg_env):
+    """2.5 cm from the goal: within Bi-DexHands' 3 cm (not within the authors' 2 cm); the reward as computed by hand
+    from the object's pose after the step."""
+    env, sc = egg_env, egg_env.scene
+    env.reset()
+    place_object(env, env._goal_pos + torch.tensor([0.025, 0.0, 0.0]))
+    _, reward, done, _ = env.step(hold(env))
+    obj = sc.body_q[:, sc.object_body].numpy().astype(np.float64)
+    d = np.linalg.norm(obj[:, :3] - env._goal_pos.numpy(), axis=1)
+    assert ((0.02 < d) & (d < 0.03)).all(), d  # one step of 17 ms barely moves it
+    theta = (Rotation.from_quat(obj[:, 3:7]) * Rotation.from_quat(env.goal_quat.numpy()).inv()).magnitude()
+    np.testing.assert_allclose(reward.numpy(), np.exp(-0.2 * (50 * d + theta)), rtol=1e-4)
+    assert env.last_episode["goal_reached_rate"].tolist() == [1.0, 1.0] and not done.any()

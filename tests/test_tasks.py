@@ -18,6 +18,7 @@ PROP = {
     ("reorient", "shadow"): 211,
     ("reorient_real", "shadow"): 211,
     ("handover", "shadow"): 338,
+    ("handover_egg", "shadow"): 338,
     ("reorient", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("reorient_real", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
 }
