@@ -383,3 +383,36 @@ def test_a_run_that_fails_to_build_leaves_no_folder(tmp_path, capsys):
                                       str(tmp_path), "--set", OBJECTS, "env.scene.object_scale=huge"],
                    "object_scale='huge'")  # fmt: skip
     assert not any((tmp_path / "reorient").iterdir())
+
+
+def test_a_published_reference_curve_beside_a_run(tmp_path, capsys):
+    """--reference bidexhands_handover: the published points (error bars where a spread is published) on the return
+    panel, up to --max_x, and their row in the --at table; bad names and a minutes axis are one-line errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = TRAIN.parent / "docs" / "curves" / "ppo_ab_2026-12-22" / "P0_isaaclab"  # a shipped curves folder
+    points = plot_curves.REFERENCES["bidexhands_handover"]["points"]
+    _, ax = plt.subplots()
+    bars = plot_curves.draw_reference(ax, "bidexhands_handover")
+    assert bars.lines[0].get_xdata().tolist() == [p[0] for p in points] == [1e6, 8e6, 32e6, 106e6]
+    assert bars.lines[0].get_ydata().tolist() == [p[1] for p in points] == [2.6, 16.1, 27.1, 30.8]
+    spans = [seg[:, 1] for seg in bars.lines[2][0].get_segments()]  # each point's bar: value -+ its spread
+    assert np.allclose(spans, [[2.6, 2.6], [16.1, 16.1], [27.1, 27.1], [30.8 - 6.4, 30.8 + 6.4]])
+    assert plot_curves.draw_reference(ax, "bidexhands_handover", max_x=10e6).lines[0].get_xdata().tolist() == [1e6, 8e6]
+    assert plot_curves.draw_reference(ax, "bidexhands_handover", max_x=0.5e6) is None
+    plt.close("all")
+    capsys.readouterr()
+    plot_curves.main([str(run_dir), "--reference", "bidexhands_handover", "--at", "1,8,106", "--out",
+                      str(tmp_path / "egg.png")])  # fmt: skip
+    assert (tmp_path / "egg.png").stat().st_size > 1000
+    rows = [r.strip("| ").split(" | ") for r in capsys.readouterr().out.splitlines() if r.startswith("| Bi-DexHands")]
+    column = 2 + list(plot_curves.TAGS).index("mean episode return")
+    assert [(r[1], r[column]) for r in rows] == [("1", "2.600"), ("8", "16.100"), ("106", "30.800 ± 6.400")]
+    assert all(v == "–" for r in rows for k, v in enumerate(r[2:], 2) if k != column)
+    for argv, match in (([str(run_dir), "--reference", "bidexhands"], "known references: bidexhands_handover"),
+                        ([str(run_dir), "--reference", "bidexhands_handover", "--x", "minutes"],
+                         "its points are at env steps; drop --x minutes")):  # fmt: skip
+        one_line_error(capsys, plot_curves.main, argv, match)

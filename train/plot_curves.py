@@ -4,8 +4,11 @@ the run's colour marks each point where it was resumed. A resumed run (its own f
 with the runs it continued (run_config.json's resumed_from). With --at, also a table of each run's curves at those
 budgets, each value the mean of the last 50 logged iterations up to there (as docs/results.md reports them).
 
+With --reference, a published curve is drawn beside the runs (and added to the --at table where it has a point).
+
 python train/plot_curves.py logs/reorient/*_dexrep_seed0 logs/reorient/*_base_seed0 --out curves.png
 python train/plot_curves.py RUN_A RUN_B --x minutes --at 7,14 --out cmp.png   # equal wall-clock budgets
+python train/plot_curves.py logs/handover_egg/RUN --reference bidexhands_handover --at 1,8,32,106 --out egg.png
 """
 
 from __future__ import annotations
@@ -28,6 +31,48 @@ TAGS = {
     "mean rotation distance to goal (rad)": ("Episode/mean_theta",),
     "fall rate": ("Episode/fall_rate",),
 }
+
+# Published curves to draw beside a run (--reference NAME): the panel (a TAGS label) and its points (env steps, value,
+# spread or None where none is published). bidexhands_handover: Bi-DexHands' ShadowHandOver PPO, the mean of 10 seeds
+# of its Train/mean_reward (the mean return of the last 100 episodes, as rsl-rl's Training/mean_reward), the check
+# that --task handover_egg reproduces
+REFERENCES = {
+    "bidexhands_handover": {
+        "label": "Bi-DexHands ShadowHandOver PPO (egg, 2048 envs, 10 seeds)",
+        "panel": "mean episode return",
+        "points": ((1e6, 2.6, None), (8e6, 16.1, None), (32e6, 27.1, None), (106e6, 30.8, 6.4)),
+    },
+}
+
+
+def check_reference(name: str | None, x: str) -> None:
+    if name is not None and name not in REFERENCES:
+        raise ValueError(f"--reference {name}: known references: {', '.join(sorted(REFERENCES))}")
+    if name is not None and x != "env_steps":
+        raise ValueError(f"--reference {name}: its points are at env steps; drop --x {x}")
+
+
+def draw_reference(ax, name: str, max_x: float | None = None):
+    """The reference's points up to ``max_x`` env steps as black diamonds, their spread as error bars; the artist."""
+    ref = REFERENCES[name]
+    xs, ys, spread = zip(*[p for p in ref["points"] if max_x is None or p[0] <= max_x] or [(None, None, None)])
+    if xs[0] is None:
+        return None
+    yerr = [0.0 if e is None else e for e in spread]
+    return ax.errorbar(xs, ys, yerr=yerr, fmt="D", color="black", ms=6, capsize=4, label=ref["label"])
+
+
+def reference_row(name: str, budgets: list[float]) -> str:
+    """The --at table's row of a reference: its value (+- spread) in its panel's column at the budgets (millions of env
+    steps) where it has a point, "–" elsewhere."""
+    ref = REFERENCES[name]
+    at = {round(x / 1e6, 6): (v, e) for x, v, e in ref["points"]}
+    cells = []
+    for b in budgets:
+        v, e = at.get(round(b, 6), (None, None))
+        value = "–" if v is None else f"{v:.3f}" + ("" if e is None else f" ± {e:.3f}")
+        cells.append(" | ".join(value if label == ref["panel"] else "–" for label in TAGS))
+    return "\n".join(f"| {ref['label']} | {b:g} | {c} |" for b, c in zip(budgets, cells))
 
 
 def run_segments(log_dir: Path) -> list[Path]:
@@ -132,9 +177,15 @@ def plot(argv=None):
         default=None,
         help="also print a table at these budgets, comma-separated: millions of env steps, or minutes",
     )
+    ap.add_argument(
+        "--reference",
+        default=None,
+        help=f"draw a published curve beside the runs (env steps only): {', '.join(sorted(REFERENCES))}",
+    )
     args = ap.parse_args(argv)
     if args.max_x is not None and not args.max_x > 0:  # also nan
         raise ValueError(f"--max_x {args.max_x:g}: give a positive number of env steps or minutes")
+    check_reference(args.reference, args.x)
     budgets = cli.number_list("--at", args.at) if args.at else []
     import matplotlib
 
@@ -165,6 +216,8 @@ def plot(argv=None):
                     ax.axvline(
                         x, color=line.get_color(), ls=":", lw=1, label=f"{label_of_run} resumed" if i == 0 else None
                     )
+    if args.reference is not None:
+        draw_reference(axes[list(TAGS).index(REFERENCES[args.reference]["panel"])], args.reference, args.max_x)
     for ax, label in zip(axes, TAGS):
         ax.set_xlabel("env steps" if args.x == "env_steps" else "minutes of training")
         ax.set_title(label)
@@ -178,6 +231,8 @@ def plot(argv=None):
     print(f"wrote {args.out}")
     if budgets:
         print(table_at(tables, budgets, args.x))
+        if args.reference is not None:
+            print(reference_row(args.reference, budgets))
 
 
 if __name__ == "__main__":
