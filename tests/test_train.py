@@ -416,3 +416,22 @@ def test_a_published_reference_curve_beside_a_run(tmp_path, capsys):
                         ([str(run_dir), "--reference", "bidexhands_handover", "--x", "minutes"],
                          "its points are at env steps; drop --x minutes")):  # fmt: skip
         one_line_error(capsys, plot_curves.main, argv, match)
+
+
+def test_arms_sh_gives_an_arm_its_own_task_with_that_tasks_defaults():
+    """tools/device/arms.sh print: an arm that names its --task gets that task's defaults (handover_egg: 2048 envs),
+    one that does not the reorientation at 8192 envs; the arm's own flags win (run.py's argparse keeps the last)."""
+    from dexrep_warp.tasks import get_task
+
+    script = TRAIN.parent / "tools" / "device" / "arms.sh"
+    arms = ["egg", "--task handover_egg", "reo", "--obs base --num_envs 64", "h", "--task=handover --minutes 3"]
+    lines = subprocess.run(["bash", str(script), "print", "9", *arms], capture_output=True, text=True,
+                           check=True).stdout.splitlines()  # fmt: skip
+    assert all(line.startswith("python3 train/run.py ") for line in lines) and len(lines) == 3
+    parsed = [run.parse_args(line.split()[2:]) for line in lines]
+    assert [(a.task, a.num_envs, a.minutes, a.log_dir) for a in parsed] == [
+        ("handover_egg", None, 9.0, "/tmp/arms/egg"),  # None: the task's own count
+        ("reorient", 64, 9.0, "/tmp/arms/reo"),
+        ("handover", None, 3.0, "/tmp/arms/h"),
+    ]
+    assert get_task("handover_egg").env_cfg().num_envs == 2048

@@ -5,10 +5,12 @@
 #   bash tools/device/arms.sh start MINUTES NAME "RUN.PY ARGS" [NAME "RUN.PY ARGS" ...]
 #   bash tools/device/arms.sh add MINUTES NAME "RUN.PY ARGS" [...]
 #   bash tools/device/arms.sh collect WAIT_S [slim|full [NAME ...]]
+#   bash tools/device/arms.sh print MINUTES NAME "RUN.PY ARGS" [...]
 #
 # start: installs this tree beside the staged bundle (/tmp/site), copies it (the next call's tree replaces this
-# one), and starts every arm for MINUTES minutes of training at 8192 envs unless its args say otherwise (a later
-# --minutes in ARGS wins); returns at once. add: starts more arms on the tree that start installed (never reinstalls
+# one), and starts every arm for MINUTES minutes of training: --task reorient at 8192 envs unless its args name a
+# --task, whose own defaults (its env count among them) then hold; the arm's flags come last, so they win (a later
+# --minutes or --num_envs in ARGS too); returns at once. print: the run.py command each arm would get, and nothing else. add: starts more arms on the tree that start installed (never reinstalls
 # under running arms). collect: waits up to WAIT_S seconds or until every arm has ended, then returns each arm as a
 # run folder (progress.log, run_config.json, TensorBoard events and, with "slim" or "full", its newest checkpoint
 # without or with the optimizer state, for the NAMEd arms only if any are named; eval.py and run.py --resume take
@@ -17,6 +19,19 @@
 set -u -o pipefail
 out=${OUT:-/tmp/out}
 arms=/tmp/arms
+
+arm_command() {  # MINUTES RUN_DIR ARGS: run.py's words for one arm
+  local defaults="--task reorient --num_envs 8192"
+  [[ " $3 " == *" --task "* || " $3 " == *" --task="* ]] && defaults=""
+  echo "python3 train/run.py $defaults --minutes $1 --log_dir $2 $3"
+}
+
+if [ "${1:-}" = print ]; then
+  minutes=${2:?arms.sh print MINUTES NAME ARGS ...}
+  shift 2
+  while [ $# -ge 2 ]; do arm_command "$minutes" "$arms/$1" "$2"; shift 2; done
+  exit 0
+fi
 mkdir -p "$out" "$arms"
 test -f /tmp/site/.ok || { echo "machine is fresh: stage the bundle again"; exit 3; }
 export PYTHONPATH=/tmp/arms_pkg:/tmp/site PYTHONUNBUFFERED=1 WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/warp_cache}
@@ -43,10 +58,9 @@ start | add)
     run=$arms/$name
     [ -e "$run" ] && { echo "$name: $run exists (an arm of this name ran on this machine); pick another name"; continue; }
     mkdir -p "$run"
-    # shellcheck disable=SC2086  # the arm's args are words
+    # shellcheck disable=SC2046  # the arm's args are words
     (cd "$tree" && setsid nohup bash -c '"${@:2}" >"$1/train.log" 2>&1; echo $? >"$1/exit_code"' _ "$run" \
-      python3 train/run.py --task reorient --num_envs 8192 --minutes "$minutes" --log_dir "$run" $args \
-      </dev/null >/dev/null 2>&1 &)
+      $(arm_command "$minutes" "$run" "$args") </dev/null >/dev/null 2>&1 &)
     echo "$name: started ($args)"
   done ;;
 collect)
@@ -89,5 +103,5 @@ c.pop('optimizer_state_dict', None); torch.save(c, sys.argv[2])" "$ckpt" "$pack/
   tar -C "$pack" -czf - . | split -b 15m -d -a 1 - "$out/arms.tgz."
   ls -la "$out" ;;
 *)
-  echo "arms.sh: start|add MINUTES NAME ARGS [NAME ARGS ...] | collect WAIT_S [slim|full [NAME ...]]"; exit 2 ;;
+  echo "arms.sh: start|add|print MINUTES NAME ARGS [NAME ARGS ...] | collect WAIT_S [slim|full [NAME ...]]"; exit 2 ;;
 esac
