@@ -193,7 +193,9 @@ EGG_MASS = 500.0 * 4.0 / 3.0 * math.pi * 0.03 * 0.03 * 0.04  # kg: their object 
 EGG_SUCCESS_TOLERANCE = 0.03  # m: their sticky success flag is d < 0.03 (the authors' code: 0.02)
 EGG_OBS_PRESETS = {"base": OBS_PRESETS["base"], **OBS_PRESETS}  # the published run's: no DexRep
 EGG_PRESETS = ("bidexhands", *agents.PRESETS)
-BIDEXHANDS_INIT_STD = 0.64  # their 0.8 is passed to MultivariateNormal as scale_tril of the variance: std 0.8^2
+# their policy learns a log-std initialised to log 0.8, but passes exp(log_std)^2 as MultivariateNormal's scale_tril:
+# the std is 0.8^2, learned in log space
+BIDEXHANDS_INIT_STD = 0.64
 
 
 def _egg_env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
@@ -212,11 +214,11 @@ def _egg_agent(preset: str, env_cfg: HandoverEnvCfg):
     """``bidexhands`` (the default): the published run's PPO (cfg/ppo/config.yaml), which is the authors' ``paper``
     recipe (8 steps, lr 3e-4 adaptive, gamma 0.96, no entropy, value coefficient 2 unclipped) on the handover's MLP
     [1024, 1024, 512], fed the raw observation (no group encoder: theirs is a plain MLP), with the initial std their
-    code really had (BIDEXHANDS_INIT_STD). The other presets are the handover's."""
+    code really had (BIDEXHANDS_INIT_STD), learned as a log-std as theirs. The other presets are the handover's."""
     if preset != "bidexhands":
         return _agent(preset, env_cfg)
     cfg = _agent("paper", env_cfg)
-    cfg.actor.distribution.init_std = BIDEXHANDS_INIT_STD
+    cfg.actor.distribution.init_std, cfg.actor.distribution.std_type = BIDEXHANDS_INIT_STD, "log"
     cfg.actor.encoder_dim = cfg.critic.encoder_dim = 0
     return cfg
 

@@ -139,12 +139,13 @@ def test_the_egg_task_is_bidexhands_handover_with_the_egg_at_its_real_size(egg_e
     v0, n = mj.mesh_vertadr[mesh], mj.mesh_vertnum[mesh]
     np.testing.assert_allclose(np.ptp(mj.mesh_vert[v0 : v0 + n], axis=0), [2 * a, 2 * b, 2 * c], atol=1e-6)
     assert {k: v.shape[1] for k, v in env.get_observations().items()} == {"prop": 338}
-    # the bidexhands preset: the raw 338 values into Bi-DexHands' MLP [1024, 1024, 512], their initial std 0.8^2
+    # the bidexhands preset: the raw 338 values into Bi-DexHands' MLP [1024, 1024, 512], their log-std, 0.8^2 at first
     runner = OnPolicyRunner(env, spec.agent("bidexhands", env.cfg).to_rsl_rl(seed=0), log_dir=None, device="cpu")
     actor = runner.alg.get_policy()
     weights = [p.shape for k, p in actor.state_dict().items() if k.startswith("mlp.") and k.endswith(".weight")]
     assert weights == [(1024, 338), (1024, 1024), (512, 1024), (40, 512)]
-    assert torch.allclose(actor.distribution.std_param, torch.full((40,), handover.BIDEXHANDS_INIT_STD))
+    assert torch.allclose(actor.distribution.log_std_param, torch.full((40,), np.log(0.8**2)))
+    assert handover.BIDEXHANDS_INIT_STD == pytest.approx(0.8**2)
 
 
 def test_the_egg_reward_and_bidexhands_success_tolerance(egg_env):
