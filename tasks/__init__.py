@@ -34,6 +34,7 @@ _TASKS = {
     "reorient_real": "dexrep_warp.tasks.reorient",
     "handover": "dexrep_warp.tasks.handover",
     "grasp": "dexrep_warp.tasks.grasp",
+    "handover_egg": "dexrep_warp.tasks.handover",
 }
 
 

@@ -7,19 +7,23 @@ a goal position between them.
 The authors' scene in this model's frame: the throwing hand mounted as the asset places it, the catching hand 1 m
 along the throwing hand's fingers, turned by pi about z, so both palms face up and the fingers point at each other; a
 table under both, 0.4 m below the hand roots. The object starts on the throwing palm (+-1 cm, an Rx.Ry rotation); the
-goal is 0.25 m towards the catching hand, drawn once per episode with a random rotation. An episode ends after 75
+goal is 0.25 m towards the catching hand, its rotation drawn once per episode as the start's. An episode ends after 75
 steps or when the object falls 0.34 m below its start (the authors' z <= 0.2 with the start at 0.54).
+
+``handover_egg`` is the same env as Bi-DexHands' ShadowHandOver, whose PPO curve is published (the known-good check,
+docs/paper_fidelity.md): the OpenAI egg at its real size, their success test and PPO, 2048 envs, Base observations.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
 from dexrep_warp import quat
 from dexrep_warp.config import DexRepConfig
-from dexrep_warp.tasks import TaskSpec, agents
+from dexrep_warp.tasks import TaskSpec, agents, mdp
 from dexrep_warp.tasks.hand_env import HandEnv, HandEnvCfg
 from dexrep_warp.tasks.scene import SceneCfg, TableCfg, mount
 
@@ -81,8 +85,10 @@ class HandoverEnvCfg(HandEnvCfg):
     scene: SceneCfg = dataclasses.field(default_factory=handover_scene)
     reset_position_noise: float = 0.01  # m, object start
     reset_dof_pos_noise: float = 0.2  # fraction of each joint's range
+    rotation_sampling: str = "authors"  # start and goal rotations (mdp.ROTATION_SAMPLERS): the authors' Rx.Ry
     goal_position_offset: tuple[float, float, float] = (0.0, -0.25, 0.0)  # goal position = start + this
     fall_depth: float = 0.34  # m below the start: the episode ends
+    vel_obs_scale: float = 0.2  # the object's angular velocity (the joint velocities go in unscaled, as theirs)
     force_obs_scale: float = 10.0
     reward: HandoverRewardCfg = dataclasses.field(default_factory=HandoverRewardCfg)
 
@@ -99,6 +105,9 @@ class HandoverEnv(HandEnv):
                              f"{[m.prefix for m in cfg.scene.hands]}")  # fmt: skip
         if cfg.reward.kind not in REWARDS:
             raise ValueError(f"HandoverEnv: reward.kind={cfg.reward.kind!r}; use one of {REWARDS}")
+        if cfg.rotation_sampling not in mdp.ROTATION_SAMPLERS:
+            raise ValueError(f"HandoverEnv: rotation_sampling={cfg.rotation_sampling!r}; use one of "
+                             f"{sorted(mdp.ROTATION_SAMPLERS)}")  # fmt: skip
         super().__init__(cfg, verbose)
 
     def _init_task(self) -> None:
@@ -120,8 +129,9 @@ class HandoverEnv(HandEnv):
         m = mask[:, None]
         hand_q = self._reset_hands(cfg.reset_dof_pos_noise)
         obj_pos = self._start + cfg.reset_position_noise * (2.0 * self._uniform(E, 3) - 1.0)
-        self._place(mask, hand_q, obj_pos, quat.random_quat_xy(E, self._gen, self.device))
-        self.goal_quat.copy_(torch.where(m, quat.random_quat(E, self._gen, self.device), self.goal_quat))
+        rotations = mdp.ROTATION_SAMPLERS[cfg.rotation_sampling]
+        self._place(mask, hand_q, obj_pos, rotations(E, self._gen, self.device))
+        self.goal_quat.copy_(torch.where(m, rotations(E, self._gen, self.device), self.goal_quat))
         self.reached.copy_(self.reached & ~mask)
 
     def _evaluate(self, unstable: torch.Tensor):
@@ -148,20 +158,24 @@ class HandoverEnv(HandEnv):
         return reward, fell, outcome, step_log
 
     def _task_observations(self) -> dict[str, torch.Tensor]:
-        """prop (338): per hand (throwing, catching) joint positions, velocities, 10 x actuator forces (24 each),
-        fingertip poses and velocities (5 x 13) and last actions (20); then the object's pose, linear and angular
-        velocity, the goal pose and the object-to-goal rotation (24). The authors' layout, each hand's fingertips its
-        own (their code read the catching hand's fingertips from the throwing hand)."""
+        """prop (338): per hand (throwing, catching) joint positions scaled to [-1, 1] over their ranges, velocities,
+        10 x actuator forces (24 each), fingertip poses and velocities (5 x 13) and last actions (20); then the object's
+        pose, linear and 0.2 x angular velocity, the goal pose and the object-to-goal rotation (24). The authors'
+        layout, each hand's fingertips its own (their code read the catching hand's fingertips from the throwing
+        hand)."""
         sc, cfg = self.scene, self.cfg
         parts = []
         for h, tips in zip(sc.hands, self._fingertips):
+            lo, hi = sc.hand_lower[h.dofs], sc.hand_upper[h.dofs]
+            q = 2.0 * (sc.joint_q[:, h.coords] - lo) / (hi - lo) - 1.0
             state = torch.cat([sc.body_q[:, tips], sc.body_qd[:, tips]], dim=-1).reshape(self.num_envs, -1)
             force = cfg.force_obs_scale * sc.qfrc_actuator[:, h.dofs]
-            parts += [sc.joint_q[:, h.coords], sc.joint_qd[:, h.dofs], force, state, self.actions[:, h.actuators]]
+            parts += [q, sc.joint_qd[:, h.dofs], force, state, self.actions[:, h.actuators]]
         obj = sc.body_q[:, sc.object_body]
         vel = sc.body_qd[:, sc.object_body]
         goal = torch.cat([self._goal_pos, self.goal_quat], dim=1)
-        parts += [obj, vel, goal, quat.quat_mul(obj[:, 3:7], quat.quat_conjugate(self.goal_quat))]
+        parts += [obj, vel[:, :3], cfg.vel_obs_scale * vel[:, 3:], goal,
+                  quat.quat_mul(obj[:, 3:7], quat.quat_conjugate(self.goal_quat))]  # fmt: skip
         return {"prop": torch.cat(parts, dim=1)}
 
     def video_overlay(self, worlds: int):
@@ -170,6 +184,12 @@ class HandoverEnv(HandEnv):
         ids, steps = sc.object_id[:n].tolist(), self.episode_length_buf[:n].tolist()
         captions = [f"{sc.object_names[ids[w]]}  step {steps[w]}\nto goal {100 * d[w]:.1f} cm" for w in range(n)]
         return self.goal_quat[:n], captions
+
+
+class HandoverEggEnv(HandoverEnv):
+    """The handover on the ``handover_egg`` split (the egg alone): Bi-DexHands' ShadowHandOver."""
+
+    split_task = "handover_egg"
 
 
 # ------------------------------------------------------------------------------------------------- registry
@@ -183,6 +203,44 @@ def _agent(preset: str, env_cfg: HandoverEnvCfg):
     return agents.for_groups(preset, OBS_PRESETS[env_cfg.obs], hidden_dims=(1024, 1024, 512))
 
 
+# Bi-DexHands' ShadowHandOver (PKU-MARL/DexterousHands: tasks/shadow_hand_over.py, cfg/ShadowHandOver.yaml), which the
+# authors' handover code derives from: the same scene, start, goal, reward exp(-0.2 (50 d + theta)), fall reset at z <=
+# 0.2, 75 steps and noises. Theirs differs in the object, the success test and the table, set here:
+EGG_MASS = 500.0 * 4.0 / 3.0 * math.pi * 0.03 * 0.03 * 0.04  # kg: their object density x the egg's volume (75 g)
+EGG_SUCCESS_TOLERANCE = 0.03  # m: their sticky success flag is d < 0.03 (the authors' code: 0.02)
+# the published run's first (Base: no DexRep); the check has no camera student
+EGG_OBS_PRESETS = {k: OBS_PRESETS[k] for k in ("base", "throw", "catch", "dual")}
+EGG_PRESETS = ("bidexhands", *agents.PRESETS)
+# their policy learns a log-std initialised to log 0.8, but passes exp(log_std)^2 as MultivariateNormal's scale_tril:
+# the std is 0.8^2, learned in log space
+BIDEXHANDS_INIT_STD = 0.64
+
+
+def _egg_env_cfg(hand: str = "shadow") -> HandoverEnvCfg:
+    """The handover with Bi-DexHands' egg (real size, 75 g) and success tolerance, no table (theirs has the ground
+    alone, 0.5 m below the hand roots; the fall reset, 0.3 m below them, comes before either), 2048 envs and Base
+    observations as in the published run."""
+    cfg = _env_cfg(hand)
+    cfg.num_envs, cfg.obs = 2048, "base"
+    cfg.scene.table = None
+    cfg.scene.object_scale, cfg.scene.object_mass = "real", EGG_MASS
+    cfg.reward.success_tolerance = EGG_SUCCESS_TOLERANCE
+    return cfg
+
+
+def _egg_agent(preset: str, env_cfg: HandoverEnvCfg):
+    """``bidexhands`` (the default): the published run's PPO (cfg/ppo/config.yaml), which is the authors' ``paper``
+    recipe (8 steps, lr 3e-4 adaptive, gamma 0.96, no entropy, value coefficient 2 unclipped) on the handover's MLP
+    [1024, 1024, 512], fed the raw observation (no group encoder: theirs is a plain MLP), with the initial std their
+    code really had (BIDEXHANDS_INIT_STD), learned as a log-std as theirs. The other presets are the handover's."""
+    if preset != "bidexhands":
+        return _agent(preset, env_cfg)
+    cfg = _agent("paper", env_cfg)
+    cfg.actor.distribution.init_std, cfg.actor.distribution.std_type = BIDEXHANDS_INIT_STD, "log"
+    cfg.actor.encoder_dim = cfg.critic.encoder_dim = 0
+    return cfg
+
+
 TASKS = {
     "handover": TaskSpec(
         name="handover",
@@ -194,5 +252,16 @@ TASKS = {
         presets=agents.PRESETS,
         metrics=METRICS,
         feature_sets=FEATURE_SETS,
-    ),  # fmt: skip
+    ),
+    "handover_egg": TaskSpec(
+        name="handover_egg",
+        env_cfg=_egg_env_cfg,
+        env=HandoverEggEnv,
+        agent=_egg_agent,
+        hands=("shadow",),
+        obs_presets=EGG_OBS_PRESETS,
+        presets=EGG_PRESETS,
+        metrics=METRICS,
+        feature_sets=FEATURE_SETS,
+    ),
 }

@@ -1,11 +1,16 @@
-"""Task terms of the hand tasks (the reorientation and grasp rewards): batched torch on the env's device, pure functions
-of the simulated quantities, so that they are tested without the simulator."""
+"""Task terms of the hand tasks (rotation samplers, the reorientation and grasp rewards): batched torch on the env's
+device, pure functions of the simulated quantities, so that they are tested without the simulator."""
 
 from __future__ import annotations
 
 import torch
 
+from dexrep_warp import quat
 from dexrep_warp.quat import rotation_distance
+
+# spawn and goal rotations: "authors" (their code's, from IsaacGymEnvs: a rotation about x times one about y, each angle
+# uniform in [-pi, pi]; not uniform on SO(3)) or "uniform" on SO(3) (the paper's text: "random rotation")
+ROTATION_SAMPLERS = {"uniform": quat.random_quat, "authors": quat.random_quat_xy}
 
 
 def reorient_reward(
