@@ -17,7 +17,14 @@ from dexrep_warp.assets.manifest import split_objects
 from dexrep_warp.demos import AdroitRetargeter, check_train_object, load_demo, load_human_demo, myodm, save_demo
 from dexrep_warp.demos.pipeline import make_object_demo
 from dexrep_warp.demos.replay import demo_actions
-from dexrep_warp.demos.retarget import FINGER_VECTORS, JOINTS, WRIST_VECTORS, adroit_xml
+from dexrep_warp.demos.retarget import (
+    FINGER_VECTORS,
+    JOINTS,
+    WRIST_VECTORS,
+    adroit_xml,
+    project_to_tendons,
+    tendon_limits,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
 import make_demos  # noqa: E402
@@ -219,3 +226,29 @@ def test_make_demos_writes_one_object(tmp_path, capsys):
     assert d["q"].shape == (8, 30) and d["clip_frames"][-1] == 22
     assert (tmp_path / "summary.json").is_file() and report["objects"][0]["clip"] == CLIP
     assert set(d["settings"]["placement"]) == {"yaw_deg", "x", "y"}
+
+
+def test_retargeted_frames_keep_the_tendon_couplings(demo, retargeter, result):
+    # the simulated Adroit ties each distal joint to the one before it with a limited fixed tendon; the retargeting's
+    # frames lie within those bands (the replay's projection then leaves them where they are) ...
+    A, lo, hi, lower, upper = tendon_limits()
+    assert A.shape == (4, 30)  # ff, mf, rf, lf: J0 and J1 each
+    v = result.q @ A.T
+    assert ((v >= lo - 1e-9) & (v <= hi + 1e-9)).all()
+    np.testing.assert_allclose(project_to_tendons(result.q), result.q, atol=1e-9)
+    # ... where without the tendon term the same clip breaks them (by over 0.05 rad along the band's normal)
+    free = AdroitRetargeter(weights={"tendon": 0.0}).retarget(demo)
+    excess = free.q @ A.T - np.clip(free.q @ A.T, lo, hi)
+    assert (np.abs(excess) / np.linalg.norm(A, axis=1)).max() > 0.05
+
+
+def test_press_moves_the_fingertip_targets_inside(demo, retargeter, rng):
+    pressed = AdroitRetargeter(press=0.004)
+    t = int(rng.integers(len(demo.frames)))
+    (_, tip0, (_, s0, n0)), (_, tip1, (_, s1, n1)) = retargeter._targets(demo)[t], pressed._targets(demo)[t]
+    np.testing.assert_allclose(tip0 - tip1, 0.004 * n0, atol=1e-12)  # 4 mm further in along the surface normal
+    np.testing.assert_array_equal(s0, s1)
+    np.testing.assert_array_equal(n0, n1)
+    for bad in (-0.001, 0.01, np.nan):
+        with pytest.raises(ValueError, match="press"):
+            AdroitRetargeter(press=bad)

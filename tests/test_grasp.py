@@ -25,12 +25,10 @@ from dexrep_warp.demos.replay import (
     ReplayResult,
     demo_actions,
     grip_targets,
-    project_to_tendons,
     replay_demos,
     resample,
-    tendon_limits,
 )
-from dexrep_warp.demos.retarget import JOINTS, adroit_xml
+from dexrep_warp.demos.retarget import JOINTS, adroit_xml, project_to_tendons, tendon_limits
 from dexrep_warp.tasks import get_task, mdp
 from dexrep_warp.tasks.grasp import FINGER_BODIES, FINGERS, PREGRASP, kept_fingers
 

@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from dexrep_warp.demos.retarget import JOINTS, adroit_xml
+from dexrep_warp.demos.retarget import JOINTS, adroit_xml, project_to_tendons
 from dexrep_warp.demos.split import check_train_object
 
 
@@ -35,50 +35,6 @@ def demo_actions(q: np.ndarray) -> np.ndarray:
     (-1 -> the actuator's lower control limit, +1 -> its upper one)."""
     lo, hi = actuator_ranges()
     return np.clip(2.0 * (np.asarray(q) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
-
-
-def tendon_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """adroit_relocate.xml's limited fixed tendons that bind inside the joint ranges (each finger's distal coupling,
-    0.00705 J0 - 0.00805 J1 in [-0.001, 0.001]: J0 follows 1.14 J1 within 0.14 rad), as rows of a matrix ``A`` over
-    the demos' joints with ``lo <= A q <= hi``, and the joint ranges (lower, upper)."""
-    import mujoco
-
-    m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
-    joint = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j): j for j in range(m.njnt)}
-    lower = np.array([m.jnt_range[joint[n], 0] for n in JOINTS])
-    upper = np.array([m.jnt_range[joint[n], 1] for n in JOINTS])
-    rows, lo, hi = [], [], []
-    for t in range(m.ntendon):
-        if not m.tendon_limited[t]:
-            continue
-        a = np.zeros(len(JOINTS))
-        for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
-            if m.wrap_type[w] != mujoco.mjtWrap.mjWRAP_JOINT:
-                break
-            a[JOINTS.index(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.wrap_objid[w]))] = m.wrap_prm[w]
-        else:
-            span = np.maximum(a * lower, a * upper).sum(), np.minimum(a * lower, a * upper).sum()
-            if span[1] < m.tendon_range[t, 0] or span[0] > m.tendon_range[t, 1]:  # binds somewhere in the box
-                rows.append(a)
-                lo.append(m.tendon_range[t, 0])
-                hi.append(m.tendon_range[t, 1])
-    return np.array(rows), np.array(lo), np.array(hi), lower, upper
-
-
-def project_to_tendons(q: np.ndarray, iterations: int = 50) -> np.ndarray:
-    """(T, 30) demo joints moved onto the model's tendon limits and joint ranges (``tendon_limits``) by alternating
-    projections: the retargeting bounds each joint alone, so its distal joints can break the coupling the simulated
-    tendons enforce, and the fingers then stop short of their targets."""
-    A, lo, hi, lower, upper = tendon_limits()
-    q = np.clip(np.array(q, dtype=np.float64), lower, upper)
-    norm = (A * A).sum(1)
-    for _ in range(iterations):
-        v = q @ A.T
-        excess = v - np.clip(v, lo, hi)
-        if not np.any(excess):
-            break
-        q = np.clip(q - (excess / norm) @ A, lower, upper)
-    return q
 
 
 def resample(q: np.ndarray, fps: float, control_dt: float) -> np.ndarray:

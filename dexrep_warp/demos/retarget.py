@@ -25,6 +25,7 @@ is analytic. The human keypoints are placed in the Adroit world with the object 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,9 +75,11 @@ FINGER_VECTORS = tuple((keypoint_index("th_tip"), keypoint_index(f"{f}_tip")) fo
     (keypoint_index(f"{a}_tip"), keypoint_index(f"{b}_tip")) for a, b in zip(FINGERS[:3], FINGERS[1:4])
 )
 VECTOR_GROUPS = ("wrist", "finger", "object")
-WEIGHTS = VECTOR_GROUPS + ("penetration",)
-# per residual group; "penetration" weighs the depth (m) of a fingertip sphere below a tangent plane of the surface
-DEFAULT_WEIGHTS = {"wrist": 1.0, "finger": 1.0, "object": 16.0, "penetration": 100.0}
+WEIGHTS = VECTOR_GROUPS + ("penetration", "tendon")
+# per residual group; "penetration" weighs the depth (m) of a fingertip sphere below a tangent plane of the surface,
+# "tendon" how far (rad, along the coupling's normal in joint space) a finger's distal pair is outside its tendon
+# band: stiff, so the solution lies on the couplings the simulated tendons enforce (then projected exactly)
+DEFAULT_WEIGHTS = {"wrist": 1.0, "finger": 1.0, "object": 16.0, "penetration": 100.0, "tendon": 1e4}
 
 
 def adroit_xml():
@@ -85,6 +88,51 @@ def adroit_xml():
     if not path.is_file():
         raise ValueError(f"Adroit model not found: {path}")
     return path
+
+
+@functools.cache
+def tendon_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """adroit_relocate.xml's limited fixed tendons that bind inside the joint ranges (each finger's distal coupling,
+    0.00705 J0 - 0.00805 J1 in [-0.001, 0.001]: J0 follows 1.14 J1 within 0.14 rad), as rows of a matrix ``A`` over
+    the demos' joints with ``lo <= A q <= hi``, and the joint ranges (lower, upper)."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
+    joint = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j): j for j in range(m.njnt)}
+    lower = np.array([m.jnt_range[joint[n], 0] for n in JOINTS])
+    upper = np.array([m.jnt_range[joint[n], 1] for n in JOINTS])
+    rows, lo, hi = [], [], []
+    for t in range(m.ntendon):
+        if not m.tendon_limited[t]:
+            continue
+        a = np.zeros(len(JOINTS))
+        for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
+            if m.wrap_type[w] != mujoco.mjtWrap.mjWRAP_JOINT:
+                break
+            a[JOINTS.index(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.wrap_objid[w]))] = m.wrap_prm[w]
+        else:
+            span = np.maximum(a * lower, a * upper).sum(), np.minimum(a * lower, a * upper).sum()
+            if span[1] < m.tendon_range[t, 0] or span[0] > m.tendon_range[t, 1]:  # binds somewhere in the box
+                rows.append(a)
+                lo.append(m.tendon_range[t, 0])
+                hi.append(m.tendon_range[t, 1])
+    return np.array(rows), np.array(lo), np.array(hi), lower, upper
+
+
+def project_to_tendons(q: np.ndarray, iterations: int = 50) -> np.ndarray:
+    """(T, 30) demo joints moved onto the model's tendon limits and joint ranges (``tendon_limits``) by alternating
+    projections: the retargeting bounds each joint alone, so its distal joints can break the coupling the simulated
+    tendons enforce, and the fingers then stop short of their targets."""
+    A, lo, hi, lower, upper = tendon_limits()
+    q = np.clip(np.array(q, dtype=np.float64), lower, upper)
+    norm = (A * A).sum(1)
+    for _ in range(iterations):
+        v = q @ A.T
+        excess = v - np.clip(v, lo, hi)
+        if not np.any(excess):
+            break
+        q = np.clip(q - (excess / norm) @ A, lower, upper)
+    return q
 
 
 @dataclass
@@ -131,7 +179,9 @@ def kabsch_error(a: np.ndarray, b: np.ndarray) -> float:
 
 class AdroitRetargeter:
     """Retarget HumanDemos to the Adroit. weights: per vector group; smooth: the weight of ||q_t - q_{t-1}||^2
-    (m^2 per rad^2 or m^2: a 0.1 rad step costs as much as a (0.1 sqrt(smooth)) m vector error)."""
+    (m^2 per rad^2 or m^2: a 0.1 rad step costs as much as a (0.1 sqrt(smooth)) m vector error); press: how far (m)
+    the fingertip spheres' targets and non-penetration planes sit inside the surface, so that position servos
+    tracking the demo squeeze the object instead of resting on it."""
 
     def __init__(
         self,
@@ -140,6 +190,7 @@ class AdroitRetargeter:
         scale: float | None = None,
         max_nfev: int = 100,
         refine: int = 2,
+        press: float = 0.0,
     ):
         import mujoco
 
@@ -149,7 +200,9 @@ class AdroitRetargeter:
             raise ValueError(f"weights {weights}: give non-negative numbers for {', '.join(WEIGHTS)}")
         if not (np.isfinite(smooth) and smooth >= 0):
             raise ValueError(f"smooth {smooth}: give a number >= 0")
-        self.smooth, self.max_nfev, self.refine = float(smooth), int(max_nfev), int(refine)
+        if not (np.isfinite(press) and 0.0 <= press < 0.007):
+            raise ValueError(f"press {press}: give metres in [0, 0.007) (less than a fingertip's radius)")
+        self.smooth, self.max_nfev, self.refine, self.press = float(smooth), int(max_nfev), int(refine), float(press)
         self.model = mujoco.MjModel.from_xml_path(str(adroit_xml()))
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -171,6 +224,10 @@ class AdroitRetargeter:
             self.offset[k] = m.geom_pos[g] + axis
             self.tip_radius[FINGERS.index(f)] = m.geom_size[g, 0]
         self.pairs = np.array(WRIST_VECTORS + FINGER_VECTORS)
+        # the tendon bands as unit rows: A q within [lo, hi] with |A_i| = 1, so an excess is a distance in joint space
+        A, lo, hi, _, _ = tendon_limits()
+        norm = np.linalg.norm(A, axis=1)
+        self.tendon_rows, self.tendon_lo, self.tendon_hi = A / norm[:, None], lo / norm, hi / norm
         self._jacp = np.zeros((3, m.nv))
         self._cache_key = None
         self.scale = float(scale) if scale is not None else self.hand_scale()
@@ -218,7 +275,8 @@ class AdroitRetargeter:
         outward normal (P, 3); to start with, the tangent planes at the human tips' nearest surface points."""
         human = demo.keypoints_world()
         hand = self.scale * (human[:, self.pairs[:, 1]] - human[:, self.pairs[:, 0]])
-        lift = np.maximum(demo.tip_distance, 0.0) + self.tip_radius  # the human tip's height over the surface
+        # the sphere centre's height over the surface: the human tip's, plus the radius, less the press
+        lift = np.maximum(demo.tip_distance, 0.0) + self.tip_radius - self.press
         local = demo.tip_points + lift[..., None] * demo.tip_normals
         tip = to_world(local, demo.object_pose)
         surface = to_world(demo.tip_points, demo.object_pose)
@@ -237,13 +295,17 @@ class AdroitRetargeter:
         so, ss, sp = np.sqrt(self.weights["object"]), np.sqrt(smooth), np.sqrt(self.weights["penetration"])
         # how deep each fingertip sphere reaches below its planes
         held = tips[which]
-        depth = self.tip_radius[which] - np.einsum("kj,kj->k", pts[held] - surface, normal)
+        depth = self.tip_radius[which] - self.press - np.einsum("kj,kj->k", pts[held] - surface, normal)
         inside = depth > 0.0
+        st = np.sqrt(self.weights["tendon"])
+        v = self.tendon_rows @ q
+        excess = v - np.clip(v, self.tendon_lo, self.tendon_hi)
         r = np.concatenate(
             [
                 (sw[:, None] * (pts[pairs[:, 1]] - pts[pairs[:, 0]] - hand_target)).ravel(),
                 (so * (pts[tips] - tip_target)).ravel(),
                 sp * np.where(inside, depth, 0.0),
+                st * excess,
                 ss * (q - q_prev),
             ]
         )
@@ -254,6 +316,7 @@ class AdroitRetargeter:
                 (sw[:, None, None] * (jac[pairs[:, 1]] - jac[pairs[:, 0]])).reshape(-1, 30),
                 (so * jac[tips]).reshape(-1, 30),
                 -sp * inside[:, None] * np.einsum("kj,kjd->kd", normal, jac[held]),
+                st * (excess != 0.0)[:, None] * self.tendon_rows,
                 ss * np.eye(30),
             ]
         )
@@ -314,7 +377,7 @@ class AdroitRetargeter:
         pose = demo.object_pose[t : t + 1]
         centres = to_object_frame(self.keypoints(q)[None, list(TIP_INDEX)], pose)[0]
         sd, closest, normal = object_mesh(demo.object).signed_distance(centres)
-        cut = np.nonzero(sd < self.tip_radius - 1e-4)[0]
+        cut = np.nonzero(sd < self.tip_radius - self.press - 1e-4)[0]
         if len(cut) == 0:
             return None
         rot = Rotation.from_quat(pose[0, [4, 5, 6, 3]]).as_matrix()
@@ -341,10 +404,12 @@ class AdroitRetargeter:
                 targets[t] = (hand, tip, tuple(np.concatenate([a, b]) for a, b in zip((which, surface, normal), more)))
                 sol = self._solve(q_prev, targets[t], smooth, nfev_max)
                 used += sol.nfev
-            qs[t], cost[t], nfev[t] = sol.x, sol.cost, used
+            # the stiff tendon term leaves an excess of ~1e-4 rad at most: the projection puts the frame on the bands
+            x = project_to_tendons(sol.x[None])[0] if self.weights["tendon"] > 0 else sol.x
+            qs[t], cost[t], nfev[t] = x, sol.cost, used
             arm = slice(0, len(ARM))  # fingers rest on their limits when straight; the arm's limits are the news
-            at_bounds[t] = int(np.sum((sol.x[arm] <= self.lower[arm] + 1e-6) | (sol.x[arm] >= self.upper[arm] - 1e-6)))
-            q_prev = sol.x
+            at_bounds[t] = int(np.sum((x[arm] <= self.lower[arm] + 1e-6) | (x[arm] >= self.upper[arm] - 1e-6)))
+            q_prev = x
         return self._report(demo, qs, targets, cost, at_bounds, nfev)
 
     def _report(self, demo, qs, targets, cost, at_bounds, nfev) -> Retargeted:
@@ -376,5 +441,5 @@ class AdroitRetargeter:
             evaluations=nfev,
             lower=self.lower.copy(),
             upper=self.upper.copy(),
-            settings={"weights": dict(self.weights), "smooth": self.smooth, "scale": self.scale},
+            settings={"weights": dict(self.weights), "smooth": self.smooth, "scale": self.scale, "press": self.press},
         )
