@@ -55,7 +55,7 @@ FINGER_JOINT_PREFIX = {"th": "THJ", "ff": "FFJ", "mf": "MFJ", "rf": "RFJ", "lf":
 
 # The hand's start: the mean over the 39 grasp train demos of their first frame's joints (`python train/make_demos.py`
 # with its defaults, docs/demos.md: the retargeted MyoDM clips, each starting when the hand comes within 10 cm of the
-# object), each first moved onto the model's distal-joint tendon couplings (demos.replay.project_to_tendons, as the
+# object), each first moved onto the model's distal-joint tendon couplings (demos.retarget.project_to_tendons, as the
 # replay does), rounded to 0.1 mm / mrad. Test objects have no demos and never enter it.
 PREGRASP = {
     "ARTx": -0.0861, "ARTy": 0.0207, "ARTz": 0.0483, "ARRx": 0.1775, "ARRy": -0.0246, "ARRz": 0.4691,

@@ -25,10 +25,12 @@ from dexrep_warp.demos.replay import (
     ReplayResult,
     demo_actions,
     grip_targets,
+    lead_targets,
     replay_demos,
     resample,
+    settle_targets,
 )
-from dexrep_warp.demos.retarget import JOINTS, adroit_xml, project_to_tendons, tendon_limits
+from dexrep_warp.demos.retarget import ARM, JOINTS, adroit_xml, project_to_tendons, tendon_limits
 from dexrep_warp.tasks import get_task, mdp
 from dexrep_warp.tasks.grasp import FINGER_BODIES, FINGERS, PREGRASP, kept_fingers
 
@@ -349,6 +351,29 @@ def test_resample_tendons_and_grip(rng):
     np.testing.assert_array_equal(grip_targets(q, np.zeros(7, dtype=bool), 0.5, 2), q)  # never lifted: unchanged
 
 
+def test_arm_lead_and_settle(rng):
+    # lead: the chosen columns read `frames` later in the demo (interpolated, held at the last frame), others unchanged
+    q = rng.uniform(-1, 1, (6, 30))
+    led = lead_targets(q, 1.5, [0, 4])
+    np.testing.assert_allclose(led[:, 0], [np.interp(min(t + 1.5, 5), np.arange(6), q[:, 0]) for t in range(6)])
+    np.testing.assert_allclose(
+        led[[0, 3, 4, 5], 4], [(q[1, 4] + q[2, 4]) / 2, (q[4, 4] + q[5, 4]) / 2, q[5, 4], q[5, 4]]
+    )
+    np.testing.assert_array_equal(np.delete(led, [0, 4], 1), np.delete(q, [0, 4], 1))
+    np.testing.assert_array_equal(lead_targets(q, 0.0, [0, 4]), q)
+    # settle: the step whose target is the last frame before lift-off (frame 3 of held[4:]) repeats `settle` times
+    targets = rng.uniform(-1, 1, (12, 30))  # resample at 0.5 frames a step: step k plays frame (k + 1) / 2
+    held = np.zeros(7, dtype=bool)
+    held[4:] = True
+    out = settle_targets(targets, held, 0.5, 3)
+    assert out.shape == (15, 30)
+    np.testing.assert_array_equal(out[:6], targets[:6])  # step 5 plays frame 3
+    np.testing.assert_array_equal(out[6:9], np.repeat(targets[5:6], 3, 0))
+    np.testing.assert_array_equal(out[9:], targets[6:])
+    np.testing.assert_array_equal(settle_targets(targets, np.zeros(7, bool), 0.5, 3), targets)  # never lifted
+    np.testing.assert_array_equal(settle_targets(targets, held, 0.5, 0), targets)
+
+
 def demo_at_rest(env, e: int, frames: int = 6) -> dict:
     """A demo of env e's object as it rests now, the hand at its pre-grasp pose with the arm rising 2 cm."""
     sc = env.scene
@@ -371,9 +396,13 @@ def test_replay_records_pairs_and_refuses_test_objects(env):
         len(v) == sum(steps) for v in result.pairs.values()
     )
     # the recorded actions are the demo's targets, resampled, in the env's actuator order; the first observation is
-    # the reset state at the demo's first frame
+    # the reset state at the demo's first frame; the arm's targets run cfg.arm_lead (0.1 s: 5 frames) ahead
     perm = [JOINTS.index(n) for n in env.joint_names]
-    targets = resample(project_to_tendons(demos[0]["q"])[:, perm], 50.0, 0.01)
+    arm = [JOINTS.index(n) for n in ARM]
+    targets = resample(lead_targets(project_to_tendons(demos[0]["q"]), 5.0, arm)[:, perm], 50.0, 0.01)
+    assert cfg.arm_lead == 0.1 and not np.allclose(
+        targets, resample(project_to_tendons(demos[0]["q"])[:, perm], 50.0, 0.01)
+    )
     want = env._actions_of(torch.tensor(targets, dtype=torch.float32)).numpy()
     np.testing.assert_allclose(result.actions[:10], want, atol=1e-6)
     np.testing.assert_allclose(result.actions[10:13], np.tile(want[-1], (3, 1)), atol=1e-6)

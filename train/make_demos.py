@@ -46,6 +46,9 @@ def parse(argv):
     p.add_argument("--approach", type=float, default=0.10, help="m from the object at which a demo starts")
     p.add_argument("--max_frames", type=int, default=None, help="keep the last N frames of each crop")
     p.add_argument("--smooth", type=float, default=None, help="weight of ||q_t - q_{t-1}||^2 (default 0.03)")
+    p.add_argument(
+        "--press", type=float, default=0.0, help="m the fingertip targets sit inside the surface (default 0)"
+    )
     p.add_argument("--replay", action="store_true", help="replay the demos in the grasp env and keep those that lift")
     p.add_argument("--replay_only", action="store_true", help="replay the demos already in --out; make none")
     p.add_argument("--device", default="cpu", help="the replay env's device (default cpu)")
@@ -139,7 +142,7 @@ def run(argv=None):
     from dexrep_warp.demos.pipeline import make_object_demo, summary
     from dexrep_warp.demos.retarget import AdroitRetargeter
 
-    retargeter = AdroitRetargeter(**({} if args.smooth is None else {"smooth": args.smooth}))
+    retargeter = AdroitRetargeter(press=args.press, **({} if args.smooth is None else {"smooth": args.smooth}))
     kinematics = MyoHandKinematics()
     rows, frames = [], {"keypoint": [], "wrist": [], "finger": [], "object": [], "penetration": [], "step": []}
     print(f"{len(names)} object(s) -> {out}/ (hand scale k = {retargeter.scale:.3f})")

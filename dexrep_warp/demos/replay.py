@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from dexrep_warp.demos.retarget import JOINTS, adroit_xml, project_to_tendons
+from dexrep_warp.demos.retarget import ARM, JOINTS, adroit_xml, project_to_tendons
 from dexrep_warp.demos.split import check_train_object
 
 
@@ -50,6 +50,29 @@ def resample(q: np.ndarray, fps: float, control_dt: float) -> np.ndarray:
     return (1.0 - w) * q[i] + w * q[i + 1] if len(q) > 1 else np.repeat(q, steps, axis=0)
 
 
+def lead_targets(q: np.ndarray, frames: float, joints: list[int]) -> np.ndarray:
+    """(T, J) demo joints with the columns ``joints`` taken ``frames`` later (linear interpolation, held at the last
+    frame): a PD servo follows a target moving at speed v a distance v kd / kp behind, so aiming the arm that far
+    ahead of the demo puts it on the demo's path."""
+    q = np.array(q, dtype=np.float64)
+    t = np.arange(len(q), dtype=np.float64)
+    ahead = np.minimum(t + frames, len(q) - 1)
+    for j in joints:
+        q[:, j] = np.interp(ahead, t, q[:, j])
+    return q
+
+
+def settle_targets(targets: np.ndarray, held: np.ndarray, rate: float, settle: int) -> np.ndarray:
+    """(K, J) resampled targets (``resample`` at ``rate`` demo frames per control step) with the target of the last
+    frame before the object leaves the table (the first ``held`` frame) repeated ``settle`` more steps: the arm's
+    servos lag a moving target by centimetres, so the hand would reach the grasp late and lift before it closed."""
+    lifted = np.flatnonzero(held)
+    if settle == 0 or not len(lifted) or lifted[0] == 0:
+        return targets
+    k = min(max(round((lifted[0] - 1) / rate) - 1, 0), len(targets) - 1)  # the step whose target is that frame
+    return np.concatenate([targets[: k + 1], np.repeat(targets[k : k + 1], settle, axis=0), targets[k + 1 :]])
+
+
 FINGER_JOINTS = JOINTS[8:]  # the fingers' and thumb's joints (after the arm's six and the wrist's two)
 
 
@@ -77,6 +100,8 @@ class ReplayCfg:
     speed: float = 0.5  # of the demo's real time: the arm's servos lag a fast approach (docs/demos.md)
     grip: float = 0.5  # grip_targets: the fingers closed this much further than the demo from before lift-off on
     grip_lead: int = 5  # frames before lift-off that the grip ramps in over
+    arm_lead: float = 0.1  # s the arm's targets run ahead of the demo (lead_targets): the arm servos' kd / kp
+    settle_steps: int = 50  # control steps the targets pause at the last frame before lift-off (settle_targets)
 
 
 @dataclasses.dataclass
@@ -125,9 +150,12 @@ def replay_demos(env, demos: list[dict], cfg: ReplayCfg | None = None) -> Replay
         batch = demos[first : first + E]
         slots = batch + [batch[0]] * (E - len(batch))
         joints = [project_to_tendons(d["q"])[:, perm] for d in slots]
-        squeezed = [project_to_tendons(grip_targets(d["q"], d["held"], cfg.grip, cfg.grip_lead))[:, perm]
-                    for d in slots]  # fmt: skip
-        targets = [resample(q, d["fps"] * cfg.speed, control_dt) for q, d in zip(squeezed, slots)]
+        arm = [JOINTS.index(n) for n in ARM]
+        squeezed = [lead_targets(project_to_tendons(grip_targets(d["q"], d["held"], cfg.grip, cfg.grip_lead)),
+                                 cfg.arm_lead * d["fps"] * cfg.speed, arm)[:, perm] for d in slots]  # fmt: skip
+        targets = [settle_targets(resample(q, d["fps"] * cfg.speed, control_dt), d["held"],
+                                  d["fps"] * cfg.speed * control_dt, cfg.settle_steps)
+                   for q, d in zip(squeezed, slots)]  # fmt: skip
         length = np.array([len(t) + cfg.hold_steps for t in targets])
         if length.max() > env.max_episode_length:
             raise ValueError(f"replay_demos: a demo needs {length.max()} steps, the env's episodes have "
