@@ -145,8 +145,11 @@ def test_smooth_and_within_joint_limits(demo, retargeter, result):
     q = result.q
     assert q.shape == (len(demo.frames), 30) and np.isfinite(q).all()
     m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
-    ranges = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in JOINTS])
-    np.testing.assert_array_equal(ranges, np.stack([result.lower, result.upper], axis=1))
+    jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in JOINTS]
+    # the bounds stay the model's limit margin inside the ranges, where the simulated limits do not push back
+    ranges = m.jnt_range[jid] + np.stack([m.jnt_margin[jid], -m.jnt_margin[jid]], axis=1)
+    assert (m.jnt_margin[jid] > 0).all()
+    np.testing.assert_allclose(ranges, np.stack([result.lower, result.upper], axis=1), atol=1e-12)
     assert (q >= ranges[:, 0]).all() and (q <= ranges[:, 1]).all()
     # the largest joint step between frames (0.054 rad here) stays under the MyoHand's own largest step in the crop
     human = np.abs(np.diff(myodm.read_clip(CLIP).robot[demo.frames], axis=0)).max()

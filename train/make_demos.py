@@ -97,7 +97,7 @@ def write_pairs(folder: Path, demos: list[dict], result) -> list[Path]:
 def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
     """Replay OUT/<name>.npz in one grasp env (one env per demo) -> OUT/replay.json, OUT/pairs/<name>.npz."""
     from dexrep_warp.demos.io import load_demo
-    from dexrep_warp.demos.replay import ReplayCfg, replay_demos
+    from dexrep_warp.demos.replay import ReplayCfg, replay_demos, replay_steps
     from dexrep_warp.tasks import get_task
 
     demos = [load_demo(out / f"{n}.npz") for n in names]
@@ -106,6 +106,9 @@ def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
         raise ValueError(f"--obs {obs}: use one of {sorted(spec.obs_presets)}")
     cfg = spec.env_cfg()
     cfg.device, cfg.obs, cfg.num_envs, cfg.objects = device, obs, len(demos), tuple(d["object"] for d in demos)
+    # the replay's episodes hold the longest demo (its pause before lift-off and hold included)
+    control_dt = cfg.scene.control_dt
+    cfg.episode_length = max(cfg.episode_length, *(replay_steps(d, ReplayCfg(), control_dt) for d in demos))
     t0 = time.time()
     result = replay_demos(spec.env(cfg, verbose=False), demos, ReplayCfg())
     outcome = zip(result.objects, result.kept, result.lift, result.max_lift, result.steps)

@@ -104,6 +104,14 @@ class ReplayCfg:
     settle_steps: int = 50  # control steps the targets pause at the last frame before lift-off (settle_targets)
 
 
+def replay_steps(demo: dict, cfg: ReplayCfg, control_dt: float) -> int:
+    """The control steps ``replay_demos`` plays ``demo`` for (the env's episodes must be at least this long)."""
+    rate = demo["fps"] * cfg.speed * control_dt
+    played = settle_targets(resample(demo["q"], demo["fps"] * cfg.speed, control_dt), demo["held"], rate,
+                            cfg.settle_steps)  # fmt: skip
+    return len(played) + cfg.hold_steps
+
+
 @dataclasses.dataclass
 class ReplayResult:
     """Per demo: its object, whether it was kept, the object's rise at the end (m), its highest rise, the steps

@@ -148,7 +148,8 @@ class Retargeted:
     tip_distance: (T, 5) signed distance (m) of each Adroit fingertip (sphere) to the object surface; the
         penetration depth is ``max(0, -tip_distance)``.
     cost: (T,) the objective at the solution; at_bounds: (T,) how many of the arm's 6 joints end on a range limit;
-    evaluations: (T,) residual evaluations per frame; lower, upper: (30,) the joint ranges.
+    evaluations: (T,) residual evaluations per frame; lower, upper: (30,) the bounds: the joint ranges less the
+        model's limit margin.
     """
 
     q: np.ndarray
@@ -211,7 +212,11 @@ class AdroitRetargeter:
             raise ValueError(f"{adroit_xml()}: missing joints {[n for n, j in zip(JOINTS, jid) if j < 0]}")
         self.qadr = m.jnt_qposadr[jid]
         self.dadr = m.jnt_dofadr[jid]
-        self.lower, self.upper = m.jnt_range[jid, 0].copy(), m.jnt_range[jid, 1].copy()
+        # MuJoCo's limit constraints act within jnt_margin (0.01 m or rad on every Adroit joint) of a range's end and
+        # hold a servo targeted at the end that far inside: a frame on the vertical slide's lower limit (common: the
+        # forearm cannot go lower) would replay 1 cm high. The bounds are the ranges less the margin.
+        margin = m.jnt_margin[jid]
+        self.lower, self.upper = m.jnt_range[jid, 0] + margin, m.jnt_range[jid, 1] - margin
         self.body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in ADROIT_BODIES])
         self.offset = np.zeros((len(ADROIT_BODIES), 3))
         self.tip_radius = np.zeros(len(FINGERS))
