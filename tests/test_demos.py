@@ -127,11 +127,11 @@ def test_jacobian_is_the_residuals_derivative(retargeter, demo, rng):
 
 
 def test_retargeting_error_within_bounds(retargeter, result):
-    # measured on this clip: medians keypoints 6.3 mm, vectors wrist 8.3, finger 9.5, object 1.3 mm, penetration at
-    # most 0.3 mm. Over all 825 frames of the 39 train objects' demos (docs/demos.md) the 90th percentiles are 9.8,
-    # 12.7, 13.2 and 4.9 mm: a clip whose median is above them retargets worse than 9 in 10 frames do. Bounds: those,
-    # the object's tightened to 3 mm (the all-frame median 2.4 mm plus 25 %: contacts are what a replay needs), and
-    # no fingertip sphere more than 2 mm inside the apple (90th percentile over all frames 0.6 mm)
+    # measured on this clip: medians keypoints 6.4 mm, vectors wrist 8.0, finger 9.4, object 1.2 mm, penetration at
+    # most 0.3 mm. Over all frames of the 39 train objects' demos (docs/demos.md) the 90th percentiles are 10.9,
+    # 15.5, 14.3 and 5.5 mm: a clip whose median is above them retargets worse than 9 in 10 frames do. Bounds: 10,
+    # 13, 13 mm (tighter), the object's 3 mm (the all-frame median 2.7 mm plus 10 %: contacts are what a replay
+    # needs), and no fingertip sphere more than 2 mm inside the apple (90th percentile over all frames 0.6 mm)
     assert retargeter.scale == pytest.approx(1.11, abs=0.005)
     mm = 1e3
     assert np.median(result.keypoint_error) * mm < 10.0
