@@ -17,7 +17,14 @@ from dexrep_warp.assets.manifest import split_objects
 from dexrep_warp.demos import AdroitRetargeter, check_train_object, load_demo, load_human_demo, myodm, save_demo
 from dexrep_warp.demos.pipeline import make_object_demo
 from dexrep_warp.demos.replay import demo_actions
-from dexrep_warp.demos.retarget import FINGER_VECTORS, JOINTS, WRIST_VECTORS, adroit_xml
+from dexrep_warp.demos.retarget import (
+    FINGER_VECTORS,
+    JOINTS,
+    WRIST_VECTORS,
+    adroit_xml,
+    project_to_tendons,
+    tendon_limits,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
 import make_demos  # noqa: E402
@@ -120,11 +127,11 @@ def test_jacobian_is_the_residuals_derivative(retargeter, demo, rng):
 
 
 def test_retargeting_error_within_bounds(retargeter, result):
-    # measured on this clip: medians keypoints 6.3 mm, vectors wrist 8.3, finger 9.5, object 1.3 mm, penetration at
-    # most 0.3 mm. Over all 825 frames of the 39 train objects' demos (docs/demos.md) the 90th percentiles are 9.8,
-    # 12.7, 13.2 and 4.9 mm: a clip whose median is above them retargets worse than 9 in 10 frames do. Bounds: those,
-    # the object's tightened to 3 mm (the all-frame median 2.4 mm plus 25 %: contacts are what a replay needs), and
-    # no fingertip sphere more than 2 mm inside the apple (90th percentile over all frames 0.6 mm)
+    # measured on this clip: medians keypoints 6.4 mm, vectors wrist 8.0, finger 9.4, object 1.2 mm, penetration at
+    # most 0.3 mm. Over all frames of the 39 train objects' demos (docs/demos.md) the 90th percentiles are 10.9,
+    # 15.5, 14.3 and 5.5 mm: a clip whose median is above them retargets worse than 9 in 10 frames do. Bounds: 10,
+    # 13, 13 mm (tighter), the object's 3 mm (the all-frame median 2.7 mm plus 10 %: contacts are what a replay
+    # needs), and no fingertip sphere more than 2 mm inside the apple (90th percentile over all frames 0.6 mm)
     assert retargeter.scale == pytest.approx(1.11, abs=0.005)
     mm = 1e3
     assert np.median(result.keypoint_error) * mm < 10.0
@@ -138,8 +145,11 @@ def test_smooth_and_within_joint_limits(demo, retargeter, result):
     q = result.q
     assert q.shape == (len(demo.frames), 30) and np.isfinite(q).all()
     m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
-    ranges = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in JOINTS])
-    np.testing.assert_array_equal(ranges, np.stack([result.lower, result.upper], axis=1))
+    jid = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in JOINTS]
+    # the bounds stay the model's limit margin inside the ranges, where the simulated limits do not push back
+    ranges = m.jnt_range[jid] + np.stack([m.jnt_margin[jid], -m.jnt_margin[jid]], axis=1)
+    assert (m.jnt_margin[jid] > 0).all()
+    np.testing.assert_allclose(ranges, np.stack([result.lower, result.upper], axis=1), atol=1e-12)
     assert (q >= ranges[:, 0]).all() and (q <= ranges[:, 1]).all()
     # the largest joint step between frames (0.054 rad here) stays under the MyoHand's own largest step in the crop
     human = np.abs(np.diff(myodm.read_clip(CLIP).robot[demo.frames], axis=0)).max()
@@ -219,3 +229,29 @@ def test_make_demos_writes_one_object(tmp_path, capsys):
     assert d["q"].shape == (8, 30) and d["clip_frames"][-1] == 22
     assert (tmp_path / "summary.json").is_file() and report["objects"][0]["clip"] == CLIP
     assert set(d["settings"]["placement"]) == {"yaw_deg", "x", "y"}
+
+
+def test_retargeted_frames_keep_the_tendon_couplings(demo, retargeter, result):
+    # the simulated Adroit ties each distal joint to the one before it with a limited fixed tendon; the retargeting's
+    # frames lie within those bands (the replay's projection then leaves them where they are) ...
+    A, lo, hi, lower, upper = tendon_limits()
+    assert A.shape == (4, 30)  # ff, mf, rf, lf: J0 and J1 each
+    v = result.q @ A.T
+    assert ((v >= lo - 1e-9) & (v <= hi + 1e-9)).all()
+    np.testing.assert_allclose(project_to_tendons(result.q), result.q, atol=1e-9)
+    # ... where without the tendon term the same clip breaks them (by over 0.05 rad along the band's normal)
+    free = AdroitRetargeter(weights={"tendon": 0.0}).retarget(demo)
+    excess = free.q @ A.T - np.clip(free.q @ A.T, lo, hi)
+    assert (np.abs(excess) / np.linalg.norm(A, axis=1)).max() > 0.05
+
+
+def test_press_moves_the_fingertip_targets_inside(demo, retargeter, rng):
+    pressed = AdroitRetargeter(press=0.004)
+    t = int(rng.integers(len(demo.frames)))
+    (_, tip0, (_, s0, n0)), (_, tip1, (_, s1, n1)) = retargeter._targets(demo)[t], pressed._targets(demo)[t]
+    np.testing.assert_allclose(tip0 - tip1, 0.004 * n0, atol=1e-12)  # 4 mm further in along the surface normal
+    np.testing.assert_array_equal(s0, s1)
+    np.testing.assert_array_equal(n0, n1)
+    for bad in (-0.001, 0.01, np.nan):
+        with pytest.raises(ValueError, match="press"):
+            AdroitRetargeter(press=bad)

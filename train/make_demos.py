@@ -46,6 +46,9 @@ def parse(argv):
     p.add_argument("--approach", type=float, default=0.10, help="m from the object at which a demo starts")
     p.add_argument("--max_frames", type=int, default=None, help="keep the last N frames of each crop")
     p.add_argument("--smooth", type=float, default=None, help="weight of ||q_t - q_{t-1}||^2 (default 0.03)")
+    p.add_argument(
+        "--press", type=float, default=0.0, help="m the fingertip targets sit inside the surface (default 0)"
+    )
     p.add_argument("--replay", action="store_true", help="replay the demos in the grasp env and keep those that lift")
     p.add_argument("--replay_only", action="store_true", help="replay the demos already in --out; make none")
     p.add_argument("--device", default="cpu", help="the replay env's device (default cpu)")
@@ -94,7 +97,7 @@ def write_pairs(folder: Path, demos: list[dict], result) -> list[Path]:
 def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
     """Replay OUT/<name>.npz in one grasp env (one env per demo) -> OUT/replay.json, OUT/pairs/<name>.npz."""
     from dexrep_warp.demos.io import load_demo
-    from dexrep_warp.demos.replay import ReplayCfg, replay_demos
+    from dexrep_warp.demos.replay import ReplayCfg, replay_demos, replay_steps
     from dexrep_warp.tasks import get_task
 
     demos = [load_demo(out / f"{n}.npz") for n in names]
@@ -103,6 +106,9 @@ def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
         raise ValueError(f"--obs {obs}: use one of {sorted(spec.obs_presets)}")
     cfg = spec.env_cfg()
     cfg.device, cfg.obs, cfg.num_envs, cfg.objects = device, obs, len(demos), tuple(d["object"] for d in demos)
+    # the replay's episodes hold the longest demo (its pause before lift-off and hold included)
+    control_dt = cfg.scene.control_dt
+    cfg.episode_length = max(cfg.episode_length, *(replay_steps(d, ReplayCfg(), control_dt) for d in demos))
     t0 = time.time()
     result = replay_demos(spec.env(cfg, verbose=False), demos, ReplayCfg())
     outcome = zip(result.objects, result.kept, result.lift, result.max_lift, result.steps)
@@ -139,7 +145,7 @@ def run(argv=None):
     from dexrep_warp.demos.pipeline import make_object_demo, summary
     from dexrep_warp.demos.retarget import AdroitRetargeter
 
-    retargeter = AdroitRetargeter(**({} if args.smooth is None else {"smooth": args.smooth}))
+    retargeter = AdroitRetargeter(press=args.press, **({} if args.smooth is None else {"smooth": args.smooth}))
     kinematics = MyoHandKinematics()
     rows, frames = [], {"keypoint": [], "wrist": [], "finger": [], "object": [], "penetration": [], "step": []}
     print(f"{len(names)} object(s) -> {out}/ (hand scale k = {retargeter.scale:.3f})")

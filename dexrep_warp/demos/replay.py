@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from dexrep_warp.demos.retarget import JOINTS, adroit_xml
+from dexrep_warp.demos.retarget import ARM, JOINTS, adroit_xml, project_to_tendons
 from dexrep_warp.demos.split import check_train_object
 
 
@@ -37,50 +37,6 @@ def demo_actions(q: np.ndarray) -> np.ndarray:
     return np.clip(2.0 * (np.asarray(q) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
 
 
-def tendon_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """adroit_relocate.xml's limited fixed tendons that bind inside the joint ranges (each finger's distal coupling,
-    0.00705 J0 - 0.00805 J1 in [-0.001, 0.001]: J0 follows 1.14 J1 within 0.14 rad), as rows of a matrix ``A`` over
-    the demos' joints with ``lo <= A q <= hi``, and the joint ranges (lower, upper)."""
-    import mujoco
-
-    m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
-    joint = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j): j for j in range(m.njnt)}
-    lower = np.array([m.jnt_range[joint[n], 0] for n in JOINTS])
-    upper = np.array([m.jnt_range[joint[n], 1] for n in JOINTS])
-    rows, lo, hi = [], [], []
-    for t in range(m.ntendon):
-        if not m.tendon_limited[t]:
-            continue
-        a = np.zeros(len(JOINTS))
-        for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
-            if m.wrap_type[w] != mujoco.mjtWrap.mjWRAP_JOINT:
-                break
-            a[JOINTS.index(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.wrap_objid[w]))] = m.wrap_prm[w]
-        else:
-            span = np.maximum(a * lower, a * upper).sum(), np.minimum(a * lower, a * upper).sum()
-            if span[1] < m.tendon_range[t, 0] or span[0] > m.tendon_range[t, 1]:  # binds somewhere in the box
-                rows.append(a)
-                lo.append(m.tendon_range[t, 0])
-                hi.append(m.tendon_range[t, 1])
-    return np.array(rows), np.array(lo), np.array(hi), lower, upper
-
-
-def project_to_tendons(q: np.ndarray, iterations: int = 50) -> np.ndarray:
-    """(T, 30) demo joints moved onto the model's tendon limits and joint ranges (``tendon_limits``) by alternating
-    projections: the retargeting bounds each joint alone, so its distal joints can break the coupling the simulated
-    tendons enforce, and the fingers then stop short of their targets."""
-    A, lo, hi, lower, upper = tendon_limits()
-    q = np.clip(np.array(q, dtype=np.float64), lower, upper)
-    norm = (A * A).sum(1)
-    for _ in range(iterations):
-        v = q @ A.T
-        excess = v - np.clip(v, lo, hi)
-        if not np.any(excess):
-            break
-        q = np.clip(q - (excess / norm) @ A, lower, upper)
-    return q
-
-
 def resample(q: np.ndarray, fps: float, control_dt: float) -> np.ndarray:
     """(T, J) joints at ``fps`` -> the targets of the control steps that play them in real time: linear
     interpolation at t = k control_dt for k = 1 .. round((T - 1) / (fps control_dt)) (the last one the last frame;
@@ -92,6 +48,29 @@ def resample(q: np.ndarray, fps: float, control_dt: float) -> np.ndarray:
     i = np.minimum(np.floor(t).astype(int), len(q) - 2)
     w = (t - i)[:, None]
     return (1.0 - w) * q[i] + w * q[i + 1] if len(q) > 1 else np.repeat(q, steps, axis=0)
+
+
+def lead_targets(q: np.ndarray, frames: float, joints: list[int]) -> np.ndarray:
+    """(T, J) demo joints with the columns ``joints`` taken ``frames`` later (linear interpolation, held at the last
+    frame): a PD servo follows a target moving at speed v a distance v kd / kp behind, so aiming the arm that far
+    ahead of the demo puts it on the demo's path."""
+    q = np.array(q, dtype=np.float64)
+    t = np.arange(len(q), dtype=np.float64)
+    ahead = np.minimum(t + frames, len(q) - 1)
+    for j in joints:
+        q[:, j] = np.interp(ahead, t, q[:, j])
+    return q
+
+
+def settle_targets(targets: np.ndarray, held: np.ndarray, rate: float, settle: int) -> np.ndarray:
+    """(K, J) resampled targets (``resample`` at ``rate`` demo frames per control step) with the target of the last
+    frame before the object leaves the table (the first ``held`` frame) repeated ``settle`` more steps: the arm's
+    servos lag a moving target by centimetres, so the hand would reach the grasp late and lift before it closed."""
+    lifted = np.flatnonzero(held)
+    if settle == 0 or not len(lifted) or lifted[0] == 0:
+        return targets
+    k = min(max(round((lifted[0] - 1) / rate) - 1, 0), len(targets) - 1)  # the step whose target is that frame
+    return np.concatenate([targets[: k + 1], np.repeat(targets[k : k + 1], settle, axis=0), targets[k + 1 :]])
 
 
 FINGER_JOINTS = JOINTS[8:]  # the fingers' and thumb's joints (after the arm's six and the wrist's two)
@@ -121,6 +100,16 @@ class ReplayCfg:
     speed: float = 0.5  # of the demo's real time: the arm's servos lag a fast approach (docs/demos.md)
     grip: float = 0.5  # grip_targets: the fingers closed this much further than the demo from before lift-off on
     grip_lead: int = 5  # frames before lift-off that the grip ramps in over
+    arm_lead: float = 0.1  # s the arm's targets run ahead of the demo (lead_targets): the arm servos' kd / kp
+    settle_steps: int = 50  # control steps the targets pause at the last frame before lift-off (settle_targets)
+
+
+def replay_steps(demo: dict, cfg: ReplayCfg, control_dt: float) -> int:
+    """The control steps ``replay_demos`` plays ``demo`` for (the env's episodes must be at least this long)."""
+    rate = demo["fps"] * cfg.speed * control_dt
+    played = settle_targets(resample(demo["q"], demo["fps"] * cfg.speed, control_dt), demo["held"], rate,
+                            cfg.settle_steps)  # fmt: skip
+    return len(played) + cfg.hold_steps
 
 
 @dataclasses.dataclass
@@ -169,9 +158,12 @@ def replay_demos(env, demos: list[dict], cfg: ReplayCfg | None = None) -> Replay
         batch = demos[first : first + E]
         slots = batch + [batch[0]] * (E - len(batch))
         joints = [project_to_tendons(d["q"])[:, perm] for d in slots]
-        squeezed = [project_to_tendons(grip_targets(d["q"], d["held"], cfg.grip, cfg.grip_lead))[:, perm]
-                    for d in slots]  # fmt: skip
-        targets = [resample(q, d["fps"] * cfg.speed, control_dt) for q, d in zip(squeezed, slots)]
+        arm = [JOINTS.index(n) for n in ARM]
+        squeezed = [lead_targets(project_to_tendons(grip_targets(d["q"], d["held"], cfg.grip, cfg.grip_lead)),
+                                 cfg.arm_lead * d["fps"] * cfg.speed, arm)[:, perm] for d in slots]  # fmt: skip
+        targets = [settle_targets(resample(q, d["fps"] * cfg.speed, control_dt), d["held"],
+                                  d["fps"] * cfg.speed * control_dt, cfg.settle_steps)
+                   for q, d in zip(squeezed, slots)]  # fmt: skip
         length = np.array([len(t) + cfg.hold_steps for t in targets])
         if length.max() > env.max_episode_length:
             raise ValueError(f"replay_demos: a demo needs {length.max()} steps, the env's episodes have "
