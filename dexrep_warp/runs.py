@@ -101,8 +101,11 @@ class AtomicSaves:
 
 
 def runner_class(class_name: str):
-    """The rsl-rl runner ``class_name`` ("OnPolicyRunner", or "package.module:Class") with atomic saves."""
+    """The rsl-rl runner ``class_name`` ("OnPolicyRunner", or "package.module:Class") with atomic saves, taking the
+    process group of a torchrun launch where one is open (``dexrep_warp.distributed``)."""
     from rsl_rl.utils import resolve_callable
 
+    from dexrep_warp.distributed import ProcessGroupRunner
+
     base = resolve_callable(class_name)  # a simple name is searched within rsl_rl
-    return type(f"Atomic{base.__name__}", (AtomicSaves, base), {})
+    return type(f"Atomic{base.__name__}", (AtomicSaves, ProcessGroupRunner, base), {})

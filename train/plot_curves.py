@@ -42,6 +42,27 @@ def run_segments(log_dir: Path) -> list[Path]:
     return segments[::-1]
 
 
+def segment_env_steps(segments: list[Path]):
+    """iteration -> env steps trained up to its end, over a run's segments (oldest first), each counted with its own
+    envs per iteration: num_envs x num_steps_per_env x its ranks (run.py --distributed), so a run resumed on another
+    number of GPUs or envs keeps its earlier steps."""
+    rows = []  # (first iteration, env steps per iteration) of each segment
+    for k, d in enumerate(segments):
+        config = json.loads((d / "run_config.json").read_text())
+        agent = config.get("agent") or config["train"]  # "train": runs before dexrep-warp 0.2
+        ranks = (config.get("distributed") or {}).get("world_size", 1)
+        resumed = config.get("resumed_from")
+        # the oldest segment counts from iteration 0 (also when the run it continued is gone)
+        first = resumed["iteration"] + 1 if k > 0 and resumed.get("iteration") is not None else 0
+        rows.append((first, ranks * config["env"]["num_envs"] * agent["num_steps_per_env"]))
+
+    def env_steps(iteration: int) -> int:
+        ends = [first for first, _ in rows[1:]] + [iteration + 1]
+        return sum(per * max(0, min(iteration + 1, end) - first) for (first, per), end in zip(rows, ends))
+
+    return env_steps
+
+
 def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[float], list[float]]], list[float]]:
     """({label: (xs, values)} for the TAGS present in a run's event files, xs where it was resumed).
 
@@ -57,9 +78,7 @@ def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[
 
     if not (log_dir / "run_config.json").is_file():
         raise ValueError(f"{log_dir}: not a run folder (no run_config.json)")
-    config = json.loads((log_dir / "run_config.json").read_text())
-    agent = config.get("agent") or config["train"]  # "train": runs before dexrep-warp 0.2
-    per_iteration = config["env"]["num_envs"] * agent["num_steps_per_env"]
+    env_steps = segment_env_steps(run_segments(log_dir))
     points: dict[str, dict[int, float]] = {}
     wall: dict[int, float] = {}  # iteration -> seconds of training (segments joined) when it was logged
     starts = []
@@ -85,7 +104,7 @@ def read_run(log_dir: Path, x: str = "env_steps") -> tuple[dict[str, tuple[list[
             trained_s = max(wall.values())
 
     def to_x(iteration: int) -> float:
-        return float((iteration + 1) * per_iteration) if x == "env_steps" else wall[iteration] / 60.0
+        return float(env_steps(iteration)) if x == "env_steps" else wall[iteration] / 60.0
 
     curves = {label: ([to_x(i) for i in sorted(v)], [v[i] for i in sorted(v)]) for label, v in points.items()}
     return curves, [to_x(i) for i in starts[1:]]

@@ -5,6 +5,7 @@
     python train/run.py --task reorient --resume logs/reorient/RUN/model_400.pt --minutes 9
     python train/run.py --task reorient --set env.scene.solver.nconmax=200 agent.algorithm.entropy_coef=0.01
     python train/run.py --task TASK --preset dapg --demos DIR               # BC on demo pairs, then DAPG
+    torchrun --nproc_per_node=4 train/run.py --task reorient --num_envs 8192 --distributed   # one policy, 4 GPUs
 
 Every run gets its own folder, logs/<task>/<date>_<time>_<obs>_seed<seed>[_<run_name>]/ (or --log_dir, which must not
 hold another run): TensorBoard curves, checkpoints every save_interval iterations (written atomically),
@@ -13,6 +14,12 @@ encoders, both checked against the live policy. --resume continues a checkpoint 
 names the checkpoint); --max_iterations counts the iterations of this run, resumed or not. --minutes stops cleanly
 (checkpoint written) after that much training time. --video adds rollout videos (MP4 and GIF) every --video_interval
 env steps. Without a GPU (and without --device) it runs a small CPU configuration (4 envs, 2 iterations) and says so.
+
+--distributed, under torchrun: one rank per GPU trains the same policy, each on its own --num_envs envs on
+cuda:LOCAL_RANK seeded seed + RANK, gradients averaged by rsl-rl (dexrep_warp.distributed). Rank 0 alone writes the run
+folder and prints the progress line, whose env-steps/s is the sum over the ranks; --minutes follows rank 0's clock, so
+every rank stops after the same iteration; --resume loads the checkpoint on every rank. --dist_backend gloo with
+--device cpu runs CPU ranks (for tests).
 
 A preset that learns from demonstrations (dexrep_warp.dapg; tasks/agents.py: dapg) takes --demos DIR, a folder of
 demo pairs (dexrep_warp.dapg.save_demo_pairs), read and checked before the env is built; a new run behaviour-clones
@@ -34,7 +41,7 @@ from pathlib import Path
 
 import torch
 
-from dexrep_warp import cli
+from dexrep_warp import cli, distributed
 from dexrep_warp.cli import checked_main
 from dexrep_warp.configs import apply_overrides
 from dexrep_warp.runs import (
@@ -97,6 +104,8 @@ def parse_args(argv=None):
     ap.add_argument("--video_interval", type=int, default=2000, help="env steps between video starts")
     ap.add_argument("--video_length", type=int, default=300, help="env steps per video")
     ap.add_argument("--video_envs", type=int, default=1, help="envs per video, tiled")
+    ap.add_argument("--distributed", action="store_true", help="under torchrun: one rank per GPU, one policy")
+    ap.add_argument("--dist_backend", default=None, help="nccl (default) or gloo (CPU ranks with --device cpu; tests)")
     return ap.parse_args(argv)
 
 
@@ -179,7 +188,10 @@ def train(args):
 
     spec = get_task(args.task)
     check_args(args, spec)
-    if args.device is None:
+    ranks = distributed.from_environ(args.distributed, args.device, args.dist_backend)
+    if ranks.distributed:
+        args.device = ranks.device
+    elif args.device is None:
         args.device = "cuda:0" if torch.cuda.is_available() else "cpu"
         if args.device == "cpu":
             print("run.py: no GPU found -- running a small CPU configuration (4 envs, 2 iterations) instead; pass "
@@ -189,6 +201,8 @@ def train(args):
     cfg, obs, preset = build_config(args, spec)
     check_demo_folder(cfg.agent, preset)
     env_cfg = cfg.env
+    seed = args.seed + ranks.rank  # the env's and torch's: every rank collects its own experience
+    env_cfg.seed += ranks.rank
     if env_cfg.objects is None:  # every env count runs: fewer envs than objects take the first ones
         split = mf.split_objects(spec.env.split_task, env_cfg.split)
         if env_cfg.num_envs < len(split):
@@ -198,18 +212,27 @@ def train(args):
     groups = spec.obs_presets[obs]
     run_config = {"task": args.task, "hand": args.hand or spec.hands[0], "obs": obs, "preset": preset,
                   "seed": args.seed, "env": dataclasses.asdict(env_cfg), "agent": dataclasses.asdict(cfg.agent),
-                  "localgeo_encoder_sha256": localgeo_digest(env_cfg, groups), "resumed_from": None}  # fmt: skip
+                  "localgeo_encoder_sha256": localgeo_digest(env_cfg, groups), "resumed_from": None,
+                  "distributed": {"world_size": ranks.world_size, "backend": ranks.backend} if ranks.distributed
+                  else None}  # fmt: skip
     saved = None
     if args.resume:
         saved = read_checkpoint(args.resume, "--resume")
         check_resume(args.resume, run_config)
         run_config["resumed_from"] = {"checkpoint": str(Path(args.resume).resolve()), "iteration": saved.get("iter")}
-    name = f"{obs}_seed{args.seed}" + (f"_{args.run_name}" if args.run_name else "")
-    log_dir = claim_run_dir(Path(args.log_dir)) if args.log_dir else new_run_dir(Path(args.log_root), args.task, name)
-    print(f"run.py: run folder {log_dir}")
+    ranks.start()  # the process group of a torchrun launch (closed at exit)
+    log_dir = None  # rank 0 alone has a run folder
+    if ranks.main:
+        name = f"{obs}_seed{args.seed}" + (f"_{args.run_name}" if args.run_name else "")
+        log_dir = claim_run_dir(Path(args.log_dir)) if args.log_dir else new_run_dir(Path(args.log_root), args.task,
+                                                                                     name)  # fmt: skip
+        print(f"run.py: run folder {log_dir}")
+        if ranks.distributed:
+            print(f"run.py: {ranks.world_size} rank(s) ({ranks.backend}), {env_cfg.num_envs} envs each; the progress "
+                  f"line's env-steps/s is the sum over the ranks")  # fmt: skip
 
-    torch.manual_seed(args.seed)
-    train_cfg = cfg.agent.to_rsl_rl(seed=args.seed)
+    torch.manual_seed(seed)
+    train_cfg = cfg.agent.to_rsl_rl(seed=seed)
     try:
         env = spec.env(env_cfg)
         # TF32 matmuls for the PPO update, as Isaac Lab's rsl-rl training script; only after the env is built, so
@@ -217,19 +240,21 @@ def train(args):
         if args.device.startswith("cuda"):
             torch.backends.cuda.matmul.allow_tf32 = True
             torch.backends.cudnn.allow_tf32 = True
-        runner = runner_class(cfg.agent.class_name)(env, train_cfg, log_dir=str(log_dir), device=args.device)
+        runner = runner_class(cfg.agent.class_name)(env, train_cfg, log_dir=None if log_dir is None else str(log_dir),
+                                                    device=args.device)  # fmt: skip
         prepare_demos = getattr(runner.alg, "prepare_demos", None)  # an algorithm that learns from demos (DAPG)
         if prepare_demos is not None:
             # checks the demos against the env's observation groups; a new run behaviour-clones the actor on them
             bc = prepare_demos(pretrain=saved is None)
-            if bc:
+            if bc and ranks.main:
                 print(f"run.py: BC pre-training, {len(bc)} epochs on {len(runner.alg.demos)} demo pairs: MSE "
                       f"{bc[0]:.4g} (first epoch) -> {bc[-1]:.4g} (last)")  # fmt: skip
     except BaseException:
-        if not any(log_dir.iterdir()):  # a run that fails to build leaves nothing behind
+        if log_dir is not None and not any(log_dir.iterdir()):  # a run that fails to build leaves nothing behind
             log_dir.rmdir()
         raise
-    write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now, once the env and the runner are built
+    if log_dir is not None:
+        write_json_atomic(log_dir / RUN_CONFIG, run_config)  # only now, once the env and the runner are built
     if saved is not None:
         with_optimizer = "optimizer_state_dict" in saved  # slim copies (train/slim_checkpoint.py) leave it out
         load_cfg = {"actor": True, "critic": True, "optimizer": with_optimizer, "iteration": True}
@@ -237,21 +262,23 @@ def train(args):
         note = "" if with_optimizer else "; no optimizer state in it: Adam starts afresh"
         print(f"run.py: resumed from {args.resume} (iteration {runner.current_learning_iteration}){note}")
     video = None
-    if args.video:
+    if args.video and log_dir is not None:
         video = TrainingVideo(runner, env, log_dir / "videos", args.video_interval, args.video_length, args.video_envs)
-    progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes, spec.metrics)
+    progress = ProgressLine(env, train_cfg["num_steps_per_env"], args.minutes, spec.metrics, ranks=ranks)
     runner.iteration_callbacks.append(progress)
     try:
         # random episode lengths also on resume: the env is new, its episodes would otherwise end in lockstep
         runner.learn(num_learning_iterations=args.max_iterations, init_at_random_ep_len=True)
-    except _TimeBudgetReached:
+    except _TimeBudgetReached:  # raised by every rank after the same iteration; rank 0 saves
         it = runner.current_learning_iteration
-        runner.save(str(log_dir / f"model_{it}.pt"))
-        print(f"run.py: --minutes {args.minutes} reached at iteration {it}; saved {log_dir / f'model_{it}.pt'}")
+        if log_dir is not None:
+            runner.save(str(log_dir / f"model_{it}.pt"))
+            print(f"run.py: --minutes {args.minutes} reached at iteration {it}; saved {log_dir / f'model_{it}.pt'}")
     finally:
         if video is not None:
             video.finish()
-    export_and_check(runner, env, log_dir)
+    if log_dir is not None:
+        export_and_check(runner, env, log_dir)
 
 
 def check_resume(path: str, run_config: dict) -> None:
@@ -287,9 +314,10 @@ class ProgressLine:
     logged to TensorBoard as Perf/step_<part>_ms."""
 
     def __init__(self, env, steps_per_env: int, minutes: float | None, metrics: tuple[str, ...],
-                 parts_every: int = 10):  # fmt: skip
+                 parts_every: int = 10, ranks: distributed.Ranks | None = None):  # fmt: skip
         self.env, self.steps, self.minutes, self.metrics = env, steps_per_env, minutes, metrics[:2]
         self.parts_every = parts_every
+        self.ranks = ranks or distributed.Ranks()
         self.t0 = self.t_last = time.time()
 
     def __call__(self, runner, it, loss_dict, stats_dict):
@@ -297,23 +325,26 @@ class ProgressLine:
         iteration_s = max(now - self.t_last, 1e-9)
         rate = self.env.num_envs * self.steps / iteration_s
         self.t_last = now
+        stop = self.minutes is not None and now - self.t0 > 60 * self.minutes
+        rate, stop = self.ranks.progress(rate, stop)  # the sum over the ranks; rank 0's clock stops them all
         log = getattr(self.env, "last_log", {})
         cells = " | ".join(f"{m} {float(log.get(m, float('nan'))):6.3f}" for m in self.metrics)
         rew = float(getattr(self.env, "last_reward_mean", float("nan")))
-        print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | {cells} | "
-              f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
+        if self.ranks.main:  # rank 0 alone prints (and logs: the other ranks' rsl-rl logger has no writer)
+            print(f"it {it:5d} | {rate:9.0f} env-steps/s | step reward {rew:8.3f} | {cells} | "
+                  f"{(now - self.t0) / 60:6.1f} min", flush=True)  # fmt: skip
         parts = self.env.step_times() if getattr(self.env.cfg, "time_parts", False) else {}
         if parts:
             writer = getattr(runner.logger, "writer", None)
             for part, ms in parts.items():
                 if writer is not None:
                     writer.add_scalar(f"Perf/step_{part.replace(' ', '_')}_ms", ms, it)
-            if it % self.parts_every == 0:
+            if it % self.parts_every == 0 and self.ranks.main:
                 rollout_s = self.steps * sum(parts.values()) / 1e3
                 cells = " | ".join(f"{part} {ms:.2f}" for part, ms in parts.items())
                 print(f"parts {it:5d} | ms per step: {cells} | per iteration: rollout {rollout_s:.3f} s, "
                       f"update and the rest {iteration_s - rollout_s:.3f} s", flush=True)  # fmt: skip
-        if self.minutes is not None and now - self.t0 > 60 * self.minutes:
+        if stop:
             raise _TimeBudgetReached
 
 
