@@ -1,4 +1,5 @@
-"""Grasp and lift (docs/grasp.md): the Adroit hand on its arm picks a GRAB object up from a table and lifts it 0.30 m.
+"""Grasp and lift (docs/grasp.md): a hand picks a GRAB object up from a table and lifts it (the Adroit on its arm,
+0.30 m; a free-floating Allegro with a 6-DoF wrist drive, 0.16 m).
 
     env = GraspEnv(GraspEnvCfg(num_envs=1024))          # an rsl-rl VecEnv
     obs = env.get_observations()                         # TensorDict: prop (105), dexrep (1088), localgeo (1408)
@@ -10,6 +11,10 @@ re-drawn at every reset, resting in its most likely stable pose at x in [-0.05, 
 yaw, 0.5 kg, friction 1; the hand at the demos' mean pre-grasp pose; 200 steps at 100 Hz. Reward: the paper's
 (fingertip approach, lift, penetration, target bonuses) or DAPG's relocate reward; success: the object 0.30 +- 0.05 m
 above its start at the episode's end. ``fingers`` removes fingers (2-5, as the paper's morphology study).
+
+``hand="allegro"`` (GRASP_HANDS): the Allegro palm down above the table on a 6-DoF wrist drive (scene.WristDriveCfg),
+6 wrist + 16 finger position targets (22 actions); success as the authors' free-floating Isaac Gym grasping: the
+object within 0.05 m of a goal 0.16 m above its start.
 """
 
 from __future__ import annotations
@@ -25,9 +30,10 @@ import warp as wp
 import dexrep_warp as dw
 from dexrep_warp import quat
 from dexrep_warp.config import DexRepConfig, HandSpec
+from dexrep_warp.hands import get_hand
 from dexrep_warp.tasks import TaskSpec, agents, mdp
 from dexrep_warp.tasks.hand_env import HandEnv, HandEnvCfg
-from dexrep_warp.tasks.scene import SceneCfg, SolverCfg, TableCfg, mount
+from dexrep_warp.tasks.scene import WRIST_JOINTS, SceneCfg, SolverCfg, TableCfg, WristDriveCfg, mount
 
 OBS_PRESETS = {
     "dexrep": ("prop", "dexrep", "localgeo"),  # the paper's DexRep policy
@@ -67,6 +73,12 @@ PREGRASP = {
     "THJ4": 0.0677, "THJ3": 0.7893, "THJ2": 0.1062, "THJ1": -0.2633, "THJ0": -0.5212,
 }  # fmt: skip
 PALM_SITE = "S_grasp"  # DAPG's palm position: the grasp site in the Adroit's palm
+# The Allegro palm down: the asset's palm faces -x with the fingers along +z; a turn by -pi/2 about y puts the face
+# down and the fingers towards -x. The DexRep anchor (where a held object's centre lies) is then 3.5 cm along +x and
+# 5.5 cm below the palm origin: the palm origin at (-0.035, -0.025, 0.16) puts it over the spawn area's centre, about
+# 10 cm above the objects' tops.
+_S = math.sqrt(0.5)
+ALLEGRO_MOUNT = dict(pos=(-0.035, -0.025, 0.16), rot=(0.0, -_S, 0.0, _S))
 
 
 @dataclasses.dataclass
@@ -93,14 +105,21 @@ class GraspRewardCfg:
         return self.lift_height if self.lift_height is not None else {"paper": 0.02, "dapg": 0.04}.get(self.kind, 0.02)
 
 
-def grasp_scene() -> SceneCfg:
+def grasp_scene(hand: str = "adroit") -> SceneCfg:
     """The Adroit as the asset places it (its forearm at (0, -0.7, 0.2)), gravity-compensated; a 0.9 x 0.9 m table
     with its top at z = 0 (the asset's relocate table, friction 1); objects at their real sizes, 0.5 kg, friction 1;
     100 Hz control with 5 substeps of 2 ms (DAPG's frame_skip 5 of the model's 0.002 s); the object and the table in
     negative collision groups (SceneCfg.negative_object_groups says why); up to 4 contacts per convex pair (multiccd:
-    flat-bottomed objects sank into the table on one)."""
+    flat-bottomed objects sank into the table on one). ``hand="allegro"``: the Allegro palm down on its wrist drive
+    (ALLEGRO_MOUNT), the rest the same."""
+    hands = {
+        "adroit": lambda: mount("adroit", gravity_compensation=True),
+        "allegro": lambda: mount("allegro", wrist_drive=WristDriveCfg(), **ALLEGRO_MOUNT),
+    }
+    if hand not in hands:
+        raise ValueError(f"grasp: hand {hand!r}; the grasp task takes {tuple(hands)}")
     return SceneCfg(
-        hands=(mount("adroit", gravity_compensation=True),),
+        hands=(hands[hand](),),
         table=TableCfg(top=0.0, center=(0.0, 0.0), half_extents=(0.45, 0.45, 0.025), friction=1.0),
         control_dt=0.01,
         substeps=5,
@@ -122,12 +141,21 @@ class GraspEnvCfg(HandEnvCfg):
     spawn_y: tuple[float, float] = (-0.05, 0.0)
     spawn_clearance: float = 0.002  # m between the object's lowest point and the table top at a reset
     reset_dof_pos_noise: float = 0.0  # fraction of each joint's range around the pre-grasp pose
+    # the target and success: the Adroit's defaults (the paper's); _env_cfg sets each hand's (HAND_DEFAULTS)
     target_height: float = 0.30  # m above the object's start: the target
     success_tolerance: float = 0.05  # m
     success_mode: str = "height"  # height: |rise - target_height| (the paper's); position: |object - target|
     fall_depth: float = 0.10  # m below the table top: the object fell off, the episode ends
     vel_obs_scale: float = 0.2
     reward: GraspRewardCfg = dataclasses.field(default_factory=GraspRewardCfg)
+
+
+# per hand: the target and success (the Adroit's: the paper's MuJoCo task; the Allegro's: the authors' free-floating
+# Isaac Gym grasping, the object within 0.05 m of a point 0.16 m above its start)
+HAND_DEFAULTS = {
+    "adroit": dict(target_height=0.30, success_tolerance=0.05, success_mode="height"),
+    "allegro": dict(target_height=0.16, success_tolerance=0.05, success_mode="position"),
+}
 
 
 def kept_fingers(fingers: int | tuple[str, ...]) -> tuple[str, ...]:
@@ -168,9 +196,15 @@ class GraspEnv(HandEnv):
     split_task = "grasp"
 
     def __init__(self, cfg: GraspEnvCfg, verbose: bool = True):
-        if [m.hand for m in cfg.scene.hands] != ["adroit"]:
-            raise ValueError(f"GraspEnv: scene.hands must be one Adroit (its pre-grasp pose and fingers are the "
-                             f"Adroit's), got {[m.hand for m in cfg.scene.hands]}")  # fmt: skip
+        hands = [m.hand for m in cfg.scene.hands]
+        if len(hands) != 1 or hands[0] not in HAND_DEFAULTS:
+            raise ValueError(f"GraspEnv: scene.hands must be one of {tuple(HAND_DEFAULTS)}, got {hands}")
+        if hands[0] == "allegro" and cfg.scene.hands[0].wrist_drive is None:
+            raise ValueError("GraspEnv: the Allegro needs scene.hands.0.wrist_drive (a WristDriveCfg) to reach the "
+                             "object; grasp_scene('allegro') sets it")  # fmt: skip
+        if hands[0] != "adroit" and cfg.fingers != 5:
+            raise ValueError(f"GraspEnv: fingers={cfg.fingers!r} removes the Adroit's fingers; keep 5 for "
+                             f"{hands[0]!r}")  # fmt: skip
         if cfg.scene.table is None:
             raise ValueError("GraspEnv: scene.table is None; the objects rest on a table (TableCfg)")
         if cfg.success_mode not in SUCCESS_MODES:
@@ -181,8 +215,10 @@ class GraspEnv(HandEnv):
             lo, hi = getattr(cfg, name)
             if not lo <= hi:
                 raise ValueError(f"GraspEnv: {name}={(lo, hi)}; give (low, high) with low <= high")
-        self.fingers = kept_fingers(cfg.fingers)
-        removed = tuple(b for f in FINGERS if f not in self.fingers for b in FINGER_BODIES[f])
+        self.adroit = hands[0] == "adroit"
+        # the kept digits (Adroit), else every fingertip body
+        self.fingers = kept_fingers(cfg.fingers) if self.adroit else get_hand(hands[0]).fingertips
+        removed = tuple(b for f in FINGERS if f not in self.fingers for b in FINGER_BODIES[f]) if self.adroit else ()
         hand = cfg.scene.hands[0]
         hand = dataclasses.replace(hand, removed_bodies=tuple(dict.fromkeys(hand.removed_bodies + removed)))
         self.removed_bodies = removed
@@ -197,18 +233,22 @@ class GraspEnv(HandEnv):
         sc, cfg, E, dev = self.scene, self.cfg, self.num_envs, self.device
         hand = sc.hands[0]
         self.joint_names = self._coordinate_names()
-        missing = [n for n in self.joint_names if n not in PREGRASP]
-        if missing:
-            raise ValueError(f"GraspEnv: no pre-grasp value for joints {missing}")
-        pregrasp = torch.tensor([PREGRASP[n] for n in self.joint_names], device=dev)
+        if self.adroit:
+            missing = [n for n in self.joint_names if n not in PREGRASP]
+            if missing:
+                raise ValueError(f"GraspEnv: no pre-grasp value for joints {missing}")
+            pregrasp = torch.tensor([PREGRASP[n] for n in self.joint_names], device=dev)
+        else:  # the mounted wrist pose, the fingers open (zero, clamped into their ranges)
+            pregrasp = torch.zeros(sc.hand_coords, device=dev)
         self._pregrasp = torch.minimum(torch.maximum(pregrasp, sc.hand_lower), sc.hand_upper)
         # removed fingers: their actuators are held at the pre-grasp targets
-        prefixes = tuple(FINGER_JOINT_PREFIX[f] for f in FINGERS if f not in self.fingers)
+        prefixes = tuple(FINGER_JOINT_PREFIX[f] for f in FINGERS if f not in self.fingers) if self.adroit else ()
         actuated = [self.joint_names[c] for c in sc.actuated_coords]
         self._held = torch.tensor([n.startswith(prefixes) for n in actuated], device=dev) if prefixes else None
         self._held_actions = self._actions_of(self._pregrasp[None])[0]
-        # the palm point (DAPG's grasp site) in the palm body's frame
-        self._palm_offset = torch.tensor(self._site_offset(PALM_SITE, hand.palm), dtype=torch.float32, device=dev)
+        # the palm point in the palm body's frame: DAPG's grasp site (Adroit), else the DexRep anchor
+        offset = self._site_offset(PALM_SITE, hand.palm) if self.adroit else hand.cfg.dexrep.anchor.offset
+        self._palm_offset = torch.tensor(offset, dtype=torch.float32, device=dev)
         self._table_top = float(cfg.scene.table.top)
         self._rest_quat, self._rest_height = self._rest_poses()
         self._start = torch.zeros(E, 3, device=dev)  # the object's position at the episode's start
@@ -218,9 +258,10 @@ class GraspEnv(HandEnv):
         self._pglo = self._global_features() if "pglo" in self.obs_presets[cfg.obs] else None
 
     def _coordinate_names(self) -> list[str]:
-        """The hand's joint coordinates by name (the arm's merged D6 by its record's arm joints, in DOF order)."""
+        """The hand's joint coordinates by name (the arm's merged D6 by its record's arm joints, a wrist drive's by
+        scene.WRIST_JOINTS, in DOF order)."""
         sc, model = self.scene, self.scene.model
-        rec = sc.hands[0].cfg
+        rec, wrist = sc.hands[0].cfg, self.cfg.scene.hands[0].wrist_drive
         labels, q_start = model.joint_label, model.joint_q_start.numpy()
         dims = model.joint_dof_dim.numpy()
         names: list[str] = []
@@ -229,10 +270,14 @@ class GraspEnv(HandEnv):
                 break
             leaf = labels[j].rsplit("/", 1)[-1]
             n = int(dims[j].sum())
+            if n == 0:  # fixed (the Allegro's fingertip bodies)
+                continue
             if n == 1:
                 names.append(leaf)
             elif rec.arm_drive is not None and n == len(rec.arm_drive.joints) and not names:
                 names.extend(rec.arm_drive.joints)
+            elif wrist is not None and n == len(WRIST_JOINTS) and not names:
+                names.extend(WRIST_JOINTS)
             else:
                 raise ValueError(f"GraspEnv: joint {leaf!r} has {n} DOFs; cannot name its coordinates")
         if len(names) != sc.hand_coords:
@@ -273,11 +318,14 @@ class GraspEnv(HandEnv):
 
     def _init_fingertips(self) -> None:
         """The kept fingertips' distances to the object for the approach term: a DexRep Surface of the fingertip
-        keypoints alone (nearest cloud point, unclipped within 1 m, in metres)."""
+        keypoints alone (nearest cloud point, unclipped within 1 m, in metres). A fingertip body with keypoints at
+        its origin and off it (the Adroit's distal links) counts the ones off it: the finger's end."""
         sc, hand = self.scene, self.scene.hands[0]
-        tips = {f"{f}distal" for f in self.fingers}
+        tips = {t for t in hand.cfg.fingertips if any(t.startswith(f) for f in self.fingers)}
         spec = hand.cfg.dexrep
-        keypoints = tuple(k for k in spec.keypoints if k.link in tips and k.offset != (0.0, 0.0, 0.0))
+        ends = {k.link for k in spec.keypoints if k.link in tips and k.offset != (0.0, 0.0, 0.0)}
+        keypoints = tuple(k for k in spec.keypoints
+                          if k.link in tips and (k.link not in ends or k.offset != (0.0, 0.0, 0.0)))  # fmt: skip
         spec = HandSpec(name="fingertips", keypoints=keypoints, anchor=spec.anchor,
                         config=DexRepConfig(sigma_max=1.0, voxel_size=0.02, resolution=1, normalize_distance=False,
                                             cell_size=self.cfg.dexrep.hash_cell_size))  # fmt: skip
@@ -468,10 +516,9 @@ class GraspEnv(HandEnv):
 
 # ------------------------------------------------------------------------------------------------- registry
 def _env_cfg(hand: str = "adroit") -> GraspEnvCfg:
-    cfg = GraspEnvCfg()
-    if hand != "adroit":
-        raise ValueError(f"grasp: hand {hand!r}; the grasp task takes the Adroit only")
-    return cfg
+    if hand not in HAND_DEFAULTS:
+        raise ValueError(f"grasp: hand {hand!r}; the grasp task takes {tuple(HAND_DEFAULTS)}")
+    return GraspEnvCfg(scene=grasp_scene(hand), **HAND_DEFAULTS[hand])
 
 
 def _agent(preset: str, env_cfg: GraspEnvCfg):
@@ -489,7 +536,7 @@ TASKS = {
         env_cfg=_env_cfg,
         env=GraspEnv,
         agent=_agent,
-        hands=("adroit",),
+        hands=tuple(HAND_DEFAULTS),
         obs_presets=OBS_PRESETS,
         presets=agents.DEMO_PRESETS,
         metrics=METRICS,

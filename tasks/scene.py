@@ -64,6 +64,8 @@ class HandMountCfg:
     arm_drive: the arm's servos (``ArmDriveCfg``); None takes the hand record's.
     removed_bodies: bodies of this hand that lose their shapes (no contacts, nothing drawn) but keep their joints and
         mass: a hand with fewer fingers, as the paper derives them from the five-fingered hand.
+    wrist_drive: a free-floating hand driven at its wrist (``WristDriveCfg``): the asset's free root joint becomes a
+        6-DOF joint with position servos, six more actuators ahead of the hand's; None keeps the asset's root joint.
     """
 
     hand: str = "shadow"
@@ -75,6 +77,25 @@ class HandMountCfg:
     fixed_base: bool = False
     arm_drive: ArmDriveCfg | None = None
     removed_bodies: tuple[str, ...] = ()
+    wrist_drive: WristDriveCfg | None = None
+
+
+@dataclasses.dataclass
+class WristDriveCfg:
+    """Position servos on a free hand's root: a D6 joint (slides along the world's x, y, z, then hinges about them,
+    each measured from the mounted pose) replaces the asset's free joint, each DOF with a joint-target servo whose
+    action range is its joint range (``HandObjectScene.actuator_lower``). SolverMuJoCo builds the servos from the
+    joints' targets, as it does for any joint-target drive; the hand's gravity compensation keeps them from sagging."""
+
+    linear_range: tuple[float, float] = (-0.25, 0.25)  # m from the mount position, each axis
+    angular_range: tuple[float, float] = (-math.pi / 2, math.pi / 2)  # rad about each world axis
+    linear_stiffness: float = 1000.0  # N/m
+    linear_damping: float = 100.0  # N s/m
+    angular_stiffness: float = 50.0  # N m/rad
+    angular_damping: float = 5.0  # N m s/rad
+
+
+WRIST_JOINTS = ("WRTx", "WRTy", "WRTz", "WRRx", "WRRy", "WRRz")  # a wrist drive's coordinates, in DOF order
 
 
 @dataclasses.dataclass
@@ -256,6 +277,39 @@ def _arm_servos(builder, drive: ArmDriveCfg) -> None:
         raise ValueError(f"HandObjectScene: arm_drive joints {missing} have no actuator in the asset")
 
 
+def _wrist_joint(drive: WristDriveCfg) -> dict:
+    """The D6 root joint of a wrist drive, as the USD importer's ``base_joint`` (``WristDriveCfg``)."""
+    import newton
+
+    Dof = newton.ModelBuilder.JointDofConfig
+    axes = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    for name, (lo, hi) in (("linear_range", drive.linear_range), ("angular_range", drive.angular_range)):
+        if not lo < 0.0 < hi:
+            raise ValueError(f"HandObjectScene: wrist_drive.{name}={(lo, hi)}; give (low, high) with low < 0 < high "
+                             "(the mounted pose is the joint's zero)")  # fmt: skip
+
+    def dofs(limits, ke, kd):
+        return [Dof(axis=a, limit_lower=limits[0], limit_upper=limits[1], target_ke=ke, target_kd=kd,
+                    actuator_mode=newton.JointTargetMode.POSITION) for a in axes]  # fmt: skip
+
+    return dict(joint_type=newton.JointType.D6,
+                linear_axes=dofs(drive.linear_range, drive.linear_stiffness, drive.linear_damping),
+                angular_axes=dofs(drive.angular_range, drive.angular_stiffness, drive.angular_damping))  # fmt: skip
+
+
+def _align_wrist(builder, m: HandMountCfg) -> None:
+    """Turn the wrist drive's joint frame onto the world's axes once mounted: its parent frame at the root body's
+    position with the inverse of the mount's rotation (the mount rotates it back), its child frame making up the
+    root's pose, so that the joint's zero is the mounted pose and its slides move along world x, y, z."""
+    j = 0  # the importer's base joint: the builder's first
+    xf = lambda x: wp.transform(wp.vec3(*x[:3]), wp.quat(*x[3:]))  # noqa: E731
+    # the root's pose in the asset at the joint's zero
+    body = wp.transform_multiply(xf(builder.joint_X_p[j]), wp.transform_inverse(xf(builder.joint_X_c[j])))
+    new_parent = wp.transform(wp.transform_get_translation(body), wp.quat_inverse(wp.quat(*m.rot)))
+    builder.joint_X_p[j] = new_parent
+    builder.joint_X_c[j] = wp.transform_multiply(wp.transform_inverse(body), new_parent)
+
+
 def _remove_shapes(builder, bodies: list[int]) -> None:
     """Drop every shape of ``bodies`` (no contacts, not drawn: SolverMuJoCo skips visual-only shapes); sites stay."""
     import newton
@@ -348,13 +402,20 @@ class HandObjectScene:
             rec = get_hand(m.hand)
             b = newton.ModelBuilder()
             SolverMuJoCo.register_custom_attributes(b)
+            if m.fixed_base and m.wrist_drive is not None:
+                raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} has fixed_base and wrist_drive; a "
+                                 "welded root cannot be driven (set one)")  # fmt: skip
             kwargs = {"floating": False} if m.fixed_base else {}
+            if m.wrist_drive is not None:
+                kwargs["base_joint"] = _wrist_joint(m.wrist_drive)
             if rec.ignore_prims:
                 kwargs["ignore_paths"] = list(rec.ignore_prims)
             _load_usd(b, root / manifest["robots"][rec.asset]["usd"], **kwargs)
             if not _is_yaw(m.rot) and _static_planes(b):
                 raise ValueError(f"HandObjectScene: hand {m.prefix or m.hand!r} rot={m.rot}: its asset has a floor, so "
                                  "it turns about z only (a unit quaternion (0, 0, z, w))")  # fmt: skip
+            if m.wrist_drive is not None:
+                _align_wrist(b, m)
             drive = m.drive or rec.drive
             if drive is not None:
                 _configure_drives(b, rec, drive)
@@ -479,14 +540,22 @@ class HandObjectScene:
         ctrlrange = self.solver.mjw_model.actuator_ctrlrange.numpy().reshape(-1, len(self.actuated_coords), 2)[0]
         self.num_actuators = len(self.actuated_coords)
         self.actuator_joints = [_dof_joint_label(templates[0], int(c)) for c in self.actuated_coords]  # robot0_FFJ2
-        for h in self.hands:  # a hand's actuators are those that drive its coordinates (contiguous: MuJoCo's order)
+        for m, h in zip(cfg.hands, self.hands):  # a hand's actuators are those that drive its coordinates
+            # (contiguous: MuJoCo's order); a wrist drive adds its six ahead of the record's
             mine = np.flatnonzero((self.actuated_coords >= h.coords.start) & (self.actuated_coords < h.coords.stop))
             h.actuators = slice(int(mine[0]), int(mine[-1]) + 1) if len(mine) else slice(0, 0)
-            if len(mine) != h.cfg.num_actions or (len(mine) and mine[-1] - mine[0] + 1 != len(mine)):
+            expected = h.cfg.num_actions + (len(WRIST_JOINTS) if m.wrist_drive is not None else 0)
+            if len(mine) != expected or (len(mine) and mine[-1] - mine[0] + 1 != len(mine)):
                 raise ValueError(f"HandObjectScene: hand {h.name!r} has {len(mine)} actuators in the model, its record "
-                                 f"says {h.cfg.num_actions}; fix dexrep_warp/hands/{h.cfg.name}.py")  # fmt: skip
+                                 f"says {expected}; fix dexrep_warp/hands/{h.cfg.name}.py")  # fmt: skip
         lower = self.model.joint_limit_lower.numpy()[: self.hand_dofs]
         upper = self.model.joint_limit_upper.numpy()[: self.hand_dofs]
+
+        # an actuator without a control range (a wrist drive's servos) acts over its joint's range
+        unlimited = ~self.solver.mjw_model.actuator_ctrllimited.numpy().astype(bool)
+        ctrlrange = ctrlrange.copy()
+        limits = np.stack([self.model.joint_limit_lower.numpy(), self.model.joint_limit_upper.numpy()], 1)
+        ctrlrange[unlimited] = limits[self.actuated_coords[unlimited]]
 
         t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=self.torch_device)  # noqa: E731
         self.actuator_lower, self.actuator_upper = t(ctrlrange[:, 0]), t(ctrlrange[:, 1])
