@@ -25,9 +25,11 @@ PROP = {
     ("reorient", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("reorient_real", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("grasp", "adroit"): 105,
+    ("grasp", "allegro"): 6 + 16 + 16 + 6 + 9 + 6 + 16,  # the wrist drive's 6 coordinates, velocities, actions
 }
 # task groups other than prop and the DexRep ones: the grasp baselines' (DAPG's 39 values, the 1024-d global feature)
 OTHER_GROUPS = {"hand2obj": 39, "pglo": 1024}
+HAND2OBJ = {"allegro": 6 + 16 + 9}  # DAPG's layout for another hand's joints
 TEACHER = {"reorient": "dexrep", "reorient_real": "dexrep", "handover": "dual"}  # the partial presets' teachers
 CASES = [(t, h, o) for t in task_names() for h in get_task(t).hands for o in get_task(t).obs_presets]
 
@@ -40,11 +42,14 @@ def test_every_task_builds_steps_and_observes_what_its_agent_expects(task, hand,
     cfg.objects = tuple(mf.split_objects(spec.env.split_task, "train")[:2])
     env = spec.env(cfg, verbose=False)
     rec = get_hand(hand)
-    assert env.num_actions == rec.num_actions * len(env.scene.hands)
+    wrists = sum(m.wrist_drive is not None for m in cfg.scene.hands)  # a wrist drive: six more actions
+    assert env.num_actions == rec.num_actions * len(env.scene.hands) + 6 * wrists
     n = rec.dexrep.num_keypoints
     groups = spec.obs_presets[obs]
     sizes = {g: 4 * n + cfg.dexrep.num_voxels if g.startswith("dexrep") else 64 * n for g in groups if g != "prop"}
     sizes |= {g: OTHER_GROUPS[g] for g in groups if g in OTHER_GROUPS}
+    if "hand2obj" in groups:
+        sizes["hand2obj"] = HAND2OBJ.get(hand, OTHER_GROUPS["hand2obj"])
     sizes["prop"] = PROP[task, hand]
     for _ in range(3):
         actions = torch.tensor(rng.uniform(-1, 1, size=(2, env.num_actions)), dtype=torch.float32)
