@@ -89,7 +89,7 @@ def test_wrist_servos_follow_targets_along_world_axes(env):
 def test_base_observations():
     env = make_env(num_envs=1, objects=("cubesmall",), obs="base")
     obs = env.get_observations()
-    assert list(obs) == ["prop"] and obs["prop"].shape == (1, 22 + 22 + 9 + 6 + 22)
+    assert list(obs.keys()) == ["prop"] and obs["prop"].shape == (1, 22 + 22 + 9 + 6 + 22)
     obs, reward, _, _ = env.step(torch.zeros(1, 22))
     assert torch.isfinite(obs["prop"]).all() and torch.isfinite(reward).all()
 
