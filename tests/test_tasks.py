@@ -25,7 +25,7 @@ PROP = {
     ("reorient", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("reorient_real", "allegro"): 3 * 16 + 24 + 19 * 4 + 16,
     ("grasp", "adroit"): 105,
-    ("grasp", "allegro"): 6 + 16 + 16 + 6 + 9 + 6 + 16,  # the wrist drive's 6 coordinates, velocities, actions
+    ("grasp", "allegro"): 3 * (6 + 16) + 9 + 6,  # the 6 wrist and 16 finger joints, velocities and actions
 }
 # task groups other than prop and the DexRep ones: the grasp baselines' (DAPG's 39 values, the 1024-d global feature)
 OTHER_GROUPS = {"hand2obj": 39, "pglo": 1024}
