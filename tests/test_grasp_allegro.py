@@ -46,9 +46,10 @@ def test_layout_mount_and_keypoints(env):
     np.testing.assert_allclose(mj.actuator_gainprm[:6, 0], ke)
     np.testing.assert_allclose(mj.actuator_biasprm[:6, :3], np.stack([np.zeros(6), -np.array(ke), -np.array(kd)], 1))
     assert (sc.actuated_coords[:6] == np.arange(6)).all()
-    lo, hi = [drive.linear_range[0]] * 3 + [drive.angular_range[0]] * 3, [drive.linear_range[1]] * 3 + [
-        drive.angular_range[1]
-    ] * 3
+    lo, hi = (
+        [drive.linear_range[0]] * 3 + [drive.angular_range[0]] * 3,
+        [drive.linear_range[1]] * 3 + [drive.angular_range[1]] * 3,
+    )
     np.testing.assert_allclose(sc.actuator_lower[:6].numpy(), lo, rtol=1e-6)
     np.testing.assert_allclose(sc.actuator_upper[:6].numpy(), hi, rtol=1e-6)
     # palm down at the start, the palm point (the DexRep anchor) over the spawn area's centre, ~6 cm above the cube
