@@ -75,8 +75,8 @@ PREGRASP = {
 PALM_SITE = "S_grasp"  # DAPG's palm position: the grasp site in the Adroit's palm
 # The Allegro palm down: the asset's palm faces -x with the fingers along +z; a turn by -pi/2 about y puts the face
 # down and the fingers towards -x. The DexRep anchor (where a held object's centre lies) is then 3.5 cm along +x and
-# 5.5 cm below the palm origin: the palm origin at (-0.035, -0.025, 0.16) puts it over the spawn area's centre, about
-# 10 cm above the objects' tops.
+# 5.5 cm below the palm origin: the palm origin at (-0.035, -0.025, 0.16) puts it over the spawn area's centre, the
+# palm's face 0.15 m above the table (6-10 cm over the tops of the small GRAB objects).
 _S = math.sqrt(0.5)
 ALLEGRO_MOUNT = dict(pos=(-0.035, -0.025, 0.16), rot=(0.0, -_S, 0.0, _S))
 
