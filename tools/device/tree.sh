@@ -5,7 +5,7 @@
 #   bash tools/device/tree.sh restore   # puts them back (run it before anything else touches the tree)
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
-big=(assets_usd dexrep_warp/weights train/runs)
+big=(assets_usd dexrep_warp/weights train/runs docs/curves)
 stash=/tmp/dexrep_hidden
 case "${1:-}" in
 hide)
