@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import SEED
+from helpers import one_line_error
 
 import dexrep_warp as dw
 from dexrep_warp.rl import DistillationCfg, RunnerCfg
@@ -24,15 +25,6 @@ import run  # noqa: E402
 
 OBJECTS = ("009_gelatin_box", "013_apple")
 SMALL_CAMERA = ["env.camera.width=16", "env.camera.height=16", "env.camera.fovy=30.0"]
-
-
-def one_line_error(capsys, fn, argv, match: str):
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_info:
-        fn(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert exit_info.value.code == 2, (argv, err)
-    assert len(err) == 1 and match in err[0], (argv, err)
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import one_line_error
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from tensordict import TensorDict
@@ -339,14 +340,6 @@ def test_critic_warmup_freezes_the_actor_and_the_demo_weight_decays_per_policy_u
     assert alg.updates == iterations and alg.k == (iterations - warmup) // interval
 
 
-def one_line_error(capsys, argv, match: str):
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_info:
-        run.main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert exit_info.value.code == 2 and len(err) == 1 and match in err[0], (argv, err)
-
-
 def test_run_py_bc_dapg_resume_and_one_line_errors(rng, tmp_path, capsys, monkeypatch):
     """run.py on a toy task: --demos and --bc_epochs, the DAPG state across --resume, the policy rebuilt as eval.py
     rebuilds it (without the demos), and bad demo input as one-line errors that leave no run folder."""
@@ -397,6 +390,6 @@ def test_run_py_bc_dapg_resume_and_one_line_errors(rng, tmp_path, capsys, monkey
         ),
     ]
     for argv, match in table:
-        one_line_error(capsys, [*toy, *argv, "--log_root", str(logs)], match)
+        one_line_error(capsys, run.main, [*toy, *argv, "--log_root", str(logs)], match)
     left = [p for p in logs.rglob("*") if p.is_file() or p.parent != logs] if logs.exists() else []
     assert not left, left  # failed runs leave no run folder

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from helpers import hold, place_object
 from scipy.spatial.transform import Rotation
 
 from dexrep_warp.assets import manifest as mf
@@ -53,20 +54,6 @@ def make_env(num_envs=E, objects=OBJECTS, **fields):
 @pytest.fixture(scope="module")
 def env():
     return make_env()
-
-
-def hold(env):
-    sc = env.scene
-    return env._actions_of(sc.joint_target_q[:, : sc.hand_coords])
-
-
-def place_object(env, pos):
-    """The object (at rest, its rotation kept) at ``pos``; the next step's physics starts from the joint state."""
-    sc = env.scene
-    q = sc.joint_q.clone()
-    q[:, sc.object_q_start : sc.object_q_start + 3] = pos
-    sc.joint_q.copy_(q)
-    sc.joint_qd.zero_()
 
 
 def random_case(rng, n=256):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from helpers import hold, place_object
 from scipy.spatial.transform import Rotation
 
 from dexrep_warp.assets import manifest as mf
@@ -20,21 +21,6 @@ def env():
     cfg.device, cfg.num_envs = "cpu", E
     cfg.objects = tuple(mf.split_objects("handover", "train")[:E])
     return spec.env(cfg, verbose=False)
-
-
-def hold(env):
-    """The actions that keep both hands at their current targets."""
-    sc = env.scene
-    return env._actions_of(sc.joint_target_q[:, : sc.hand_coords])
-
-
-def place_object(env, pos):
-    """Move the object (at rest) to ``pos``; the next step's physics starts from the joint state."""
-    sc = env.scene
-    q = sc.joint_q.clone()
-    q[:, sc.object_q_start : sc.object_q_start + 3] = pos
-    sc.joint_q.copy_(q)
-    sc.joint_qd.zero_()
 
 
 def test_layout_and_the_two_hands(env):

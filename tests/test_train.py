@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import one_line_error
 from PIL import Image
 
 from dexrep_warp import localgeo as lg
@@ -52,16 +53,6 @@ def trained(tmp_path_factory):
 def common(encoder, *more):
     return ["--task", "reorient", "--device", "cpu", "--num_envs", "4", "--set", OBJECTS,
             f"env.localgeo_encoder='{encoder}'", *more]  # fmt: skip
-
-
-def one_line_error(capsys, fn, argv, match: str):
-    """fn(argv) exits with code 2 and one line on stderr that contains ``match``."""
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_info:
-        fn(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert exit_info.value.code == 2, (argv, err)
-    assert len(err) == 1 and match in err[0], (argv, err)
 
 
 def test_run_writes_its_own_folder_checkpoints_logs_videos_and_checked_exports(trained):
