@@ -14,6 +14,28 @@ import dataclasses
 from typing import ClassVar
 
 
+def _algorithm_dict(cfg) -> dict:
+    """An algorithm config as rsl-rl takes it: its fields, ``extra`` merged in."""
+    d = dataclasses.asdict(cfg)
+    return d | d.pop("extra")
+
+
+def _runner_dict(cfg, seed: int) -> dict:
+    """A runner config as rsl-rl takes it: every field but ``class_name`` (the runner class is chosen by it), the
+    models and the algorithm converted, the observation groups as lists."""
+    d = {}
+    for f in dataclasses.fields(cfg):
+        if f.name == "class_name":
+            continue
+        v = getattr(cfg, f.name)
+        if f.name == "obs_groups":
+            v = {k: list(g) for k, g in v.items()}
+        elif hasattr(v, "to_rsl_rl"):
+            v = v.to_rsl_rl()
+        d[f.name] = v
+    return d | {"seed": seed}
+
+
 @dataclasses.dataclass
 class DistributionCfg:
     class_name: str = "GaussianDistribution"
@@ -61,8 +83,7 @@ class AlgorithmCfg:
     extra: dict = dataclasses.field(default_factory=dict)  # more keyword arguments of the algorithm class
 
     def to_rsl_rl(self) -> dict:
-        d = dataclasses.asdict(self)
-        return d | d.pop("extra")
+        return _algorithm_dict(self)
 
 
 @dataclasses.dataclass
@@ -85,18 +106,7 @@ class RunnerCfg:
     torch_compile_mode: str | None = None
 
     def to_rsl_rl(self, seed: int) -> dict:
-        return {
-            "num_steps_per_env": self.num_steps_per_env,
-            "save_interval": self.save_interval,
-            "obs_groups": {k: list(v) for k, v in self.obs_groups.items()},
-            "actor": self.actor.to_rsl_rl(),
-            "critic": self.critic.to_rsl_rl(),
-            "algorithm": self.algorithm.to_rsl_rl(),
-            "logger": self.logger,
-            "check_for_nan": self.check_for_nan,
-            "torch_compile_mode": self.torch_compile_mode,
-            "seed": seed,
-        }
+        return _runner_dict(self, seed)
 
 
 @dataclasses.dataclass
@@ -114,8 +124,7 @@ class DistillationAlgorithmCfg:
     extra: dict = dataclasses.field(default_factory=dict)  # more keyword arguments of the algorithm class
 
     def to_rsl_rl(self) -> dict:
-        d = dataclasses.asdict(self)
-        return d | d.pop("extra")
+        return _algorithm_dict(self)
 
 
 @dataclasses.dataclass
@@ -142,17 +151,7 @@ class DistillationCfg:
     check_for_nan: bool = True
 
     def to_rsl_rl(self, seed: int) -> dict:
-        return {
-            "num_steps_per_env": self.num_steps_per_env,
-            "save_interval": self.save_interval,
-            "obs_groups": {k: list(v) for k, v in self.obs_groups.items()},
-            "student": self.student.to_rsl_rl(),
-            "teacher": self.teacher.to_rsl_rl(),
-            "algorithm": self.algorithm.to_rsl_rl(),
-            "logger": self.logger,
-            "check_for_nan": self.check_for_nan,
-            "seed": seed,
-        }
+        return _runner_dict(self, seed)
 
 
 def runner_cfg_from_dict(data: dict, where: str = "agent"):
