@@ -499,18 +499,20 @@ class StepTimer:
         self.marks.append((part, stamp))
 
     def read(self) -> dict[str, float]:
-        """Mean milliseconds of each part over the marks since the last read."""
+        """Milliseconds per step of each part since the last read: its total over the steps (those it ran in: the
+        eager first step of a CUDA graph's has parts the replays have not), so that the parts add up to the mean
+        step; "between steps" per gap between two steps."""
         if not self.marks:
             return {}
         if self.cuda:
             self.marks[-1][1].synchronize()
-        totals: dict[str, list[float]] = {}
+        totals: dict[str, float] = {}
         prev = None
         for part, stamp in self.marks:
             name = "between steps" if part == "start" else part
             if prev is not None:
-                ms = prev.elapsed_time(stamp) if self.cuda else 1e3 * (stamp - prev)
-                totals.setdefault(name, []).append(ms)
+                totals[name] = totals.get(name, 0.0) + (prev.elapsed_time(stamp) if self.cuda else 1e3 * (stamp - prev))
             prev = stamp
+        steps = sum(part == "start" for part, _ in self.marks)
         self.marks = []
-        return {name: sum(v) / len(v) for name, v in totals.items()}
+        return {name: ms / max(steps - (name == "between steps"), 1) for name, ms in totals.items()}

@@ -201,6 +201,18 @@ def test_curves_count_each_segment_with_its_own_envs_and_ranks(rng, tmp_path):
         per.append(envs * steps * world)
         previous = d
     assert plot_curves.run_segments(previous) == [tmp_path / f"segment{k}" for k in range(3)]
+    # copied from the machine that trained them: the checkpoints' folders are not here, the segments lie side by side
+    copied = tmp_path / "copied"
+    copied.mkdir()
+    for k in range(3):
+        config = json.loads((tmp_path / f"segment{k}" / "run_config.json").read_text())
+        if config["resumed_from"]:
+            config["resumed_from"]["checkpoint"] = f"/tmp/elsewhere/segment{k - 1}/model_1.pt"
+        (copied / f"segment{k}").mkdir()
+        (copied / f"segment{k}" / "run_config.json").write_text(json.dumps(config))
+    assert plot_curves.run_segments(copied / "segment2") == [copied / f"segment{k}" for k in range(3)]
+    (copied / "segment1" / "run_config.json").unlink()  # a missing segment ends the chain there
+    assert plot_curves.run_segments(copied / "segment2") == [copied / "segment2"]
     env_steps = plot_curves.segment_env_steps(plot_curves.run_segments(previous))
     total = 0
     for i in range(firsts[-1] + 20):

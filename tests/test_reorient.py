@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from dexrep_warp import localgeo as lg
 from dexrep_warp import quat
 from dexrep_warp.assets import manifest as mf
+from dexrep_warp.tasks.hand_env import StepTimer
 from dexrep_warp.tasks.reorient import FEATURE_SETS, ReorientEnv, ReorientEnvCfg, authors_scene
 from dexrep_warp.tasks.scene import HandMountCfg, SceneCfg
 
@@ -259,6 +260,34 @@ def test_time_parts_account_for_the_step(env, rng):
     assert parts["physics"] > 0 and parts["dexrep"] > 0
     total = 3 * sum(parts[n] for n in names[:-1]) + 2 * parts["between steps"]
     assert 0.9 * wall_ms <= total <= wall_ms, (total, wall_ms)
+
+
+def test_step_timer_counts_a_part_over_every_step(rng, monkeypatch):
+    """A part that ran in some steps only (a CUDA graph's eager first step) is averaged over all the steps, so that
+    steps x the parts' sum is the steps' time; "between steps" over the gaps (a fake clock: exact sums)."""
+    clock = [0.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    timer = StepTimer(torch.device("cpu"))
+    steps = int(rng.integers(2, 6))
+    spent: dict[str, float] = {}
+    for k in range(steps):
+        if k:
+            gap = float(rng.uniform(0.001, 0.01))
+            clock[0] += gap
+            spent["between steps"] = spent.get("between steps", 0.0) + gap
+        timer.mark("start")
+        for part in ("warm-up", "physics") if k == 0 else ("graph",):
+            dt = float(rng.uniform(0.001, 0.1))
+            clock[0] += dt
+            spent[part] = spent.get(part, 0.0) + dt
+            timer.mark(part)
+    parts = timer.read()
+    assert set(parts) == set(spent) and timer.read() == {}
+    for part, total_s in spent.items():
+        per = steps - 1 if part == "between steps" else steps
+        assert parts[part] == pytest.approx(1e3 * total_s / per, rel=1e-9), part
+    step_ms = sum(ms for part, ms in parts.items() if part != "between steps")
+    assert steps * step_ms == pytest.approx(1e3 * (clock[0] - spent["between steps"]), rel=1e-9)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a GPU (train/device_bench.sh env runs it)")

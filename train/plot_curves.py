@@ -76,14 +76,19 @@ def reference_row(name: str, budgets: list[float]) -> str:
 
 
 def run_segments(log_dir: Path) -> list[Path]:
-    """The folders of a run, oldest first: a resumed run's run_config.json names the checkpoint it continued."""
+    """The folders of a run, oldest first: a resumed run's run_config.json names the checkpoint it continued. Where
+    that checkpoint's folder is not here (the runs were trained on another machine and copied), the folder of that
+    name beside this one is taken: segments copied side by side keep their join."""
     segments, seen = [], set()
-    d = log_dir
+    d = Path(log_dir)
     while d is not None and d not in seen and (d / "run_config.json").is_file():
         seen.add(d)
         segments.append(d)
         resumed = json.loads((d / "run_config.json").read_text()).get("resumed_from")
-        d = Path(resumed["checkpoint"]).parent if resumed else None
+        if resumed is None:
+            break
+        previous = Path(resumed["checkpoint"]).parent
+        d = previous if (previous / "run_config.json").is_file() else d.parent / previous.name
     return segments[::-1]
 
 

@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The runs to the paper's budget (issue 52, deliverable 3) on the default task and preset, side by side, one arm per
-# OBS:SEED (named <obs>_seed<seed>). An arm whose RESUME_DIR/<name>/ holds a checkpoint (model_N.pt; the slim copies
-# kept in train/runs/reorient/, which travel with the tree) continues it in a new run folder that names the
-# checkpoint it continues; the others start from scratch. More arms can join later with arms.sh add. EXTRA holds
-# more run.py words for every arm (EXTRA="--set env.step_graph=True").
+# OBS:SEED. An arm starts from scratch as <obs>_seed<seed>, unless RESUME_DIR holds a segment of it (a folder
+# <obs>_seed<seed> or <obs>_seed<seed>_from<N> with model_<M>.pt checkpoints, full or slim): then it continues the
+# newest checkpoint of those as <obs>_seed<seed>_from<M>, so the segments can be kept side by side and
+# train/plot_curves.py joins them. More arms can join later with arms.sh add. EXTRA holds more run.py words for every
+# arm (EXTRA="--set env.step_graph=True").
 #   bash tools/device/windows/reorient_seeds.sh MINUTES RESUME_DIR|- OBS:SEED [OBS:SEED ...]
-#   e.g. bash tools/device/windows/reorient_seeds.sh 21 train/runs/reorient dexrep:0 base:0 dexrep:1
+#   e.g. bash tools/device/windows/reorient_seeds.sh 21 /tmp/ckpt dexrep:0 base:0 dexrep:1
 set -euo pipefail
 m=${1:?minutes of training per arm}
 resume=${2:?RESUME_DIR or -}
@@ -16,8 +17,15 @@ for arm in "$@"; do
   obs=${arm%%:*} seed=${arm##*:} name="${arm%%:*}_seed${arm##*:}"
   r=""
   if [ "$resume" != - ]; then
-    ckpt=$(ls -v "$resume/$name"/model_*.pt 2>/dev/null | tail -1)
-    [ -n "$ckpt" ] && r="--resume $ckpt"
+    # the newest checkpoint over the arm's segments, by iteration
+    ckpt=$(for f in "$resume/$name"/model_*.pt "$resume/${name}_from"*/model_*.pt; do
+      if [ -f "$f" ]; then i=${f##*/model_}; echo "${i%.pt} $f"; fi
+    done | sort -n | tail -1 | cut -d' ' -f2-)
+    if [ -n "$ckpt" ]; then
+      r="--resume $ckpt"
+      i=${ckpt##*/model_}
+      name="${name}_from${i%.pt}"
+    fi
   fi
   arms+=("$name" "--obs $obs --seed $seed --max_iterations 100000 $r ${EXTRA:-}")
 done
