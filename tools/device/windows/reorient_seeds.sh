@@ -4,7 +4,8 @@
 # <obs>_seed<seed> or <obs>_seed<seed>_from<N> with model_<M>.pt checkpoints, full or slim): then it continues the
 # newest checkpoint of those as <obs>_seed<seed>_from<M>, so the segments can be kept side by side and
 # train/plot_curves.py joins them. More arms can join later with arms.sh add. EXTRA holds more run.py words for every
-# arm (EXTRA="--set env.step_graph=True").
+# arm (EXTRA="--set env.step_graph=True"). TASK=reorient_real trains the real-size row instead: its arms and segments
+# are named real_<obs>_seed<seed>[_from<M>].
 #   bash tools/device/windows/reorient_seeds.sh MINUTES RESUME_DIR|- OBS:SEED [OBS:SEED ...]
 #   e.g. bash tools/device/windows/reorient_seeds.sh 21 /tmp/ckpt dexrep:0 base:0 dexrep:1
 set -euo pipefail
@@ -15,6 +16,7 @@ shift 2
 arms=()
 for arm in "$@"; do
   obs=${arm%%:*} seed=${arm##*:} name="${arm%%:*}_seed${arm##*:}"
+  [ "${TASK:-reorient}" = reorient ] || name="${TASK#reorient_}_$name"
   r=""
   if [ "$resume" != - ]; then
     # the newest checkpoint over the arm's segments, by iteration
@@ -27,6 +29,6 @@ for arm in "$@"; do
       name="${name}_from${i%.pt}"
     fi
   fi
-  arms+=("$name" "--obs $obs --seed $seed --max_iterations 100000 $r ${EXTRA:-}")
+  arms+=("$name" "--task ${TASK:-reorient} --num_envs 8192 --obs $obs --seed $seed --max_iterations 100000 $r ${EXTRA:-}")
 done
 bash tools/device/arms.sh start "$m" "${arms[@]}"
