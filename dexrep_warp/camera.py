@@ -393,6 +393,10 @@ class CameraDexRep:
       gathered -- the features of a clean, complete cloud at the place the camera saw.
     * :meth:`recompute_local_geo` (partial): the encoder runs on each env's partial cloud (noise, occlusion and all)
       every step and each keypoint takes its nearest partial point's row -- what a real robot's pipeline computes.
+      With ``localgeo_every`` N > 1 (:meth:`from_env`) the encoder runs every N-th step only
+      (:meth:`refresh_partial_cache`: the rows kept with their points in the object frame) and the steps between
+      gather from that pass as the cached way does from the full cloud (:meth:`gather_partial_cache`); an env whose
+      episode restarted (:meth:`forget`) has zeros until the next pass.
     """
 
     def __init__(
@@ -417,7 +421,11 @@ class CameraDexRep:
         self.nearest_full = wp.full((self.num_envs, n), -1, dtype=wp.int32, device=self.device)
         self.local_geo: wp.array | None = None
         self._checked_ids = False
-        self._env, self._localgeo = None, "none"
+        self._env, self._localgeo, self.localgeo_every, self._steps = None, "none", 1, 0
+        self._cache_points = wp.zeros(cameras.clouds.points.shape[0], dtype=wp.vec3, device=self.device)
+        self._cache_count = wp.zeros(self.num_envs, dtype=wp.int32, device=self.device)  # 0: no pass since a reset
+        self._cache_features = None  # (E * max_points, 64) rows of the last encoder pass
+        self._env_ids = wp.array(np.arange(self.num_envs, dtype=np.int32), dtype=wp.int32, device=self.device)
 
     # outputs of the extractor, for convenience
     surface = property(lambda self: self.extractor.surface)
@@ -465,6 +473,40 @@ class CameraDexRep:
         self.local_geo = self.extractor.gather_local_geo(self.encode_partial(encoder, chunk, dtype))
         return self.local_geo
 
+    def refresh_partial_cache(self, encoder, object_pose, chunk: int = 256, dtype=None) -> None:
+        """Encode the last capture's partial clouds (:meth:`encode_partial`) and keep each env's rows with its points
+        in its object's frame (``object_pose`` (E,) transforms, this step's), for :meth:`gather_partial_cache`."""
+        E, w = self.num_envs, self.cameras.clouds
+        object_pose = as_warp(object_pose, wp.transform, (E,), "CameraDexRep.refresh_partial_cache object_pose",
+                              self.device)  # fmt: skip
+        rows = self.encode_partial(encoder, chunk, dtype)
+        self._cache_features = wp.from_torch(rows.reshape(-1, rows.shape[-1]).contiguous())
+        wp.launch(CK.points_in_object_frame_kernel, dim=(E, self.cameras.max_points),
+                  inputs=[w.points, w.slot_start, self.cameras.counts, object_pose], outputs=[self._cache_points],
+                  device=self.device)  # fmt: skip
+        wp.copy(self._cache_count, self.cameras.counts)
+
+    def gather_partial_cache(self, object_pose) -> wp.array:
+        """Fill and return local_geo (E, 64 n) from the last :meth:`refresh_partial_cache`: each keypoint's nearest
+        partial point of this step -> the nearest point of that pass's cloud (both in the object frame) -> its row;
+        zeros where the keypoint has no partial point within sigma_max or the env has no pass since :meth:`forget`.
+        On the step of the pass itself this is :meth:`recompute_local_geo`'s result."""
+        if self._cache_features is None:
+            raise ValueError("CameraDexRep.gather_partial_cache: no encoder pass yet: call refresh_partial_cache first")
+        object_pose = as_warp(object_pose, wp.transform, (self.num_envs,), "CameraDexRep.gather_partial_cache "
+                              "object_pose", self.device)  # fmt: skip
+        w = self.cameras.clouds
+        return self._gather(self._cache_features, self._cache_points, w.slot_start, self._cache_count, self._env_ids,
+                            object_pose)  # fmt: skip
+
+    def forget(self, envs) -> None:
+        """Envs (an (E,) bool mask) whose episode restarted: their last encoder pass saw another object or pose, so
+        :meth:`gather_partial_cache` gives them zeros until the next pass. Device-only."""
+        import torch
+
+        count = wp.to_torch(self._cache_count)
+        count.copy_(torch.where(torch.as_tensor(envs, device=count.device), 0, count))
+
     def gather_local_geo(self, point_features, object_pose, object_id) -> wp.array:
         """Fill and return local_geo (E, D n) from the full-cloud feature cache ``point_features`` ((points, D)
         float32, one row per point of ``object_clouds`` in its order, e.g. ``LocalGeoFeatures(mode="cached")()``):
@@ -479,7 +521,7 @@ class CameraDexRep:
         if len(shape) != 2 or shape[0] != c.num_points:
             raise ValueError(f"{what}: point_features need one row per full-cloud point ({c.num_points}, D), got "
                              f"{shape}")  # fmt: skip
-        E, n, dev = self.num_envs, self.extractor.num_keypoints, self.device
+        E, dev = self.num_envs, self.device
         features = as_warp(point_features, wp.float32, shape, f"{what} point_features", dev)
         object_pose = as_warp(object_pose, wp.transform, (E,), f"{what} object_pose", dev)
         object_id = as_warp(object_id, wp.int32, (E,), f"{what} object_id", dev)
@@ -490,29 +532,41 @@ class CameraDexRep:
             if not np.isfinite(poses).all():
                 raise ValueError(f"{what}: object_pose has non-finite entries")
             self._checked_ids = True
-        D = shape[1]
+        return self._gather(features, c.points, c.slot_start, c.slot_count, object_id, object_pose)
+
+    def _gather(self, features, cloud_points, slot_start, slot_count, cloud_id, object_pose) -> wp.array:
+        """local_geo from a cloud of feature rows in each env's object frame (cloud ``cloud_id[e]`` of the clouds
+        ``cloud_points[slot_start[s]:][:slot_count[s]]``, row ``slot_start[s] + k`` of ``features``) by each
+        keypoint's nearest partial point of the last :meth:`compute`."""
+        E, n, D, dev = self.num_envs, self.extractor.num_keypoints, features.shape[1], self.device
         if self.local_geo is None or self.local_geo.shape[1] != D * n:
             self.local_geo = wp.zeros((E, D * n), dtype=wp.float32, device=dev)
         w = self.cameras.clouds
         wp.launch(CK.full_cloud_nearest_kernel, dim=(E, n),
-                  inputs=[self.extractor.nearest_index, w.points, w.slot_start, c.points, c.slot_start, c.slot_count,
-                          object_id, object_pose],
+                  inputs=[self.extractor.nearest_index, w.points, w.slot_start, cloud_points, slot_start, slot_count,
+                          cloud_id, object_pose],
                   outputs=[self.nearest_full], device=dev)  # fmt: skip
         wp.launch(K.gather_local_geo_kernel, dim=(E, n, D),
-                  inputs=[features, 0, c.slot_start, object_id, self.nearest_full], outputs=[self.local_geo],
+                  inputs=[features, 0, slot_start, cloud_id, self.nearest_full], outputs=[self.local_geo],
                   device=dev)  # fmt: skip
         return self.local_geo
 
     # ------------------------------------------------------------------ on a HandEnv
     @classmethod
     def from_env(cls, env, cameras, poses, max_points: int = 1024, hand: str | None = None, localgeo: str = "cached",
-                 **kwargs) -> CameraDexRep:  # fmt: skip
+                 localgeo_every: int = 1, **kwargs) -> CameraDexRep:  # fmt: skip
         """Cameras on a :class:`~dexrep_warp.tasks.hand_env.HandEnv`'s scene and DexRep of one of its hands (default:
         the first) with the env's DexRep parameters. ``localgeo``: "cached" (from the env's feature cache, when the env
-        keeps one: ``localgeo_mode="cached"``), "partial" (the env's encoder on the partial clouds) or "none".
-        ``kwargs`` go to :class:`DepthCameras`; :meth:`compute_env` runs a step."""
+        keeps one: ``localgeo_mode="cached"``), "partial" (the env's encoder on the partial clouds, every
+        ``localgeo_every``-th step) or "none". ``kwargs`` go to :class:`DepthCameras`; :meth:`compute_env` runs a
+        step."""
         if localgeo not in LOCALGEO_MODES:
             raise ValueError(f"CameraDexRep.from_env: localgeo={localgeo!r}; use one of {LOCALGEO_MODES}")
+        if isinstance(localgeo_every, bool) or not isinstance(localgeo_every, int) or localgeo_every < 1:
+            raise ValueError(f"CameraDexRep.from_env: localgeo_every={localgeo_every!r}; use a whole number >= 1")
+        if localgeo_every > 1 and localgeo != "partial":
+            raise ValueError(f"CameraDexRep.from_env: localgeo_every={localgeo_every} needs localgeo='partial' (the "
+                             f"encoder's passes), got localgeo={localgeo!r}")  # fmt: skip
         if localgeo != "none" and env.localgeo is None:
             raise ValueError(f"CameraDexRep.from_env: localgeo={localgeo!r}, but the env has no Local-Geo encoder "
                              "(its observation preset uses none); pass localgeo='none'")  # fmt: skip
@@ -524,7 +578,7 @@ class CameraDexRep:
         h = sc.hands[names.index(name)]
         rig = DepthCameras.from_scene(sc, cameras, poses, max_points, **kwargs)
         out = cls(rig, h.cfg.dexrep.with_config(env.cfg.dexrep), h.world_body_names(sc.bodies_per_world), env.clouds)
-        out._env = env
+        out._env, out.localgeo_every = env, localgeo_every
         out._localgeo = "none" if localgeo == "cached" and env.localgeo.mode != "cached" else localgeo
         return out
 
@@ -539,8 +593,13 @@ class CameraDexRep:
         env, sc = self._env, self._env.scene
         obj = sc.body_q[:, sc.object_body]
         self.compute(sc.body_q, obj, sc.object_id, env.localgeo() if self._localgeo == "cached" else None)
-        if self._localgeo == "partial":
+        if self._localgeo == "partial" and self.localgeo_every == 1:
             self.recompute_local_geo(env.localgeo.encoder, env.localgeo.chunk, env.localgeo.dtype)
+        elif self._localgeo == "partial":
+            if self._steps % self.localgeo_every == 0:
+                self.refresh_partial_cache(env.localgeo.encoder, obj, env.localgeo.chunk, env.localgeo.dtype)
+            self.gather_partial_cache(obj)
+        self._steps += 1
         groups = {"dexrep": torch.cat([wp.to_torch(self.surface), wp.to_torch(self.occupancy)], 1)}
         if self._localgeo != "none":
             groups["localgeo"] = wp.to_torch(self.local_geo)

@@ -229,6 +229,24 @@ def pad_cloud_kernel(
 
 
 @wp.kernel
+def points_in_object_frame_kernel(
+    points: wp.array(dtype=wp.vec3),
+    slot_start: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+    object_pose: wp.array(dtype=wp.transform),
+    # outputs
+    object_points: wp.array(dtype=wp.vec3),
+):
+    """One thread per (env, slot): each env's valid cloud points in its object's frame, in the same slots (by the
+    transform full_cloud_nearest_kernel applies, so a point mapped back the same way is found at distance 0)."""
+    e, k = wp.tid()
+    if k < counts[e]:
+        p = points[slot_start[e] + k]
+        object_points[slot_start[e] + k] = point_in_frame(wp.transform(p, wp.quat_identity()), wp.vec3(0.0),
+                                                          object_pose[e])  # fmt: skip
+
+
+@wp.kernel
 def advance_step_kernel(step: wp.array(dtype=wp.int32)):
     step[0] = step[0] + 1
 

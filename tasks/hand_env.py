@@ -60,6 +60,7 @@ class CameraCfg:
     # keypoint's nearest seen point (needs localgeo_mode="cached"); "partial" runs the encoder on the partial cloud
     # every step (what a robot computes; an encoder pass over every env's cloud per step)
     localgeo: str = "cached"
+    localgeo_every: int = 1  # with localgeo="partial": the encoder every N-th step, the steps between gather from it
     bvh: bool = False  # cast through MuJoCo Warp's BVHs (the same images; faster with many geoms)
 
     def spec(self):
@@ -113,6 +114,12 @@ class HandEnv:
                 raise ValueError(f"{name}: camera.localgeo='cached' reads the cached Local-Geo table, but "
                                  f"localgeo_mode={cfg.localgeo_mode!r}; set env.localgeo_mode=cached or "
                                  "env.camera.localgeo=partial")  # fmt: skip
+            every = cfg.camera.localgeo_every
+            if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+                raise ValueError(f"{name}: camera.localgeo_every={every!r}; use a whole number >= 1")
+            if every > 1 and cfg.camera.localgeo != "partial":
+                raise ValueError(f"{name}: camera.localgeo_every={every} runs the encoder on the partial clouds every "
+                                 f"{every} steps: set env.camera.localgeo=partial too")  # fmt: skip
             cfg.camera.spec()  # the intrinsics
         self.cfg = cfg
         wp.init()
@@ -208,7 +215,8 @@ class HandEnv:
             pose = dw.look_at(target + np.asarray(cam.eye_offset), target)
             localgeo = cam.localgeo if self._partial_group("localgeo", hand) in groups else "none"
             self.cameras[hand.name] = CameraDexRep.from_env(
-                self, spec, pose[None], cam.max_points, hand=hand.name, localgeo=localgeo, noise_sigma=cam.noise_sigma,
+                self, spec, pose[None], cam.max_points, hand=hand.name, localgeo=localgeo,
+                localgeo_every=cam.localgeo_every if localgeo == "partial" else 1, noise_sigma=cam.noise_sigma,
                 seed=(self.cfg.seed * 7919 + k) % 2**31, bvh=cam.bvh)  # fmt: skip
 
     def _dexrep_spec(self, hand) -> dw.HandSpec:
@@ -294,6 +302,8 @@ class HandEnv:
             sc.redraw_objects(torch.where(mask, drawn, -1))
         self._reset_task(mask)
         sc.reset_worlds(mask)
+        for cam in self.cameras.values():
+            cam.forget(mask)
         hand_q = sc.joint_q[:, : sc.hand_coords]
         self.actions.copy_(torch.where(mask[:, None], self._actions_of(hand_q), self.actions))
         self.episode_length_buf.copy_(torch.where(mask, 0, self.episode_length_buf))

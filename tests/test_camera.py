@@ -912,3 +912,69 @@ def test_local_geo_recomputed_from_the_partial_clouds(env, rng):
     expect = np.where((near >= 0)[..., None], np.take_along_axis(features, np.maximum(near, 0)[..., None], 1), 0.0)
     np.testing.assert_allclose(rows, expect, atol=2e-4, rtol=1e-4, err_msg=where)
     assert (near >= 0).any(), where
+
+
+def test_local_geo_every_n_steps_gathers_from_the_last_pass(env, rng):
+    """localgeo_every=3: the encoder on steps 0 and 3 (the every-step result there); on the steps between each
+    keypoint's nearest partial point, in the object frame, takes the row of the nearest point of the last pass's
+    cloud (a scipy KD-tree on the pass's points mapped into the object frame of that step) after the object moved;
+    a forgotten env has zeros until the next pass."""
+    spec = CameraSpec.from_fov(24, 24, 40.0, 0.05, 1.5)
+    views = env_views(env, rng)
+    for bad, match in ((0, "localgeo_every=0"), (2.0, "localgeo_every=2.0")):
+        with pytest.raises(ValueError, match=match) as e:
+            CameraDexRep.from_env(env, [spec, spec], views, max_points=160, localgeo="partial", localgeo_every=bad)
+        one_line(e)
+    with pytest.raises(ValueError, match="needs localgeo='partial'") as e:
+        CameraDexRep.from_env(env, [spec, spec], views, max_points=160, localgeo="cached", localgeo_every=2)
+    one_line(e)
+    cd = CameraDexRep.from_env(env, [spec, spec], views, max_points=160, localgeo="partial", localgeo_every=3)
+    encoder, sc, n = env.localgeo.encoder, env.scene, cd.extractor.num_keypoints
+    body_q = sc.body_q  # torch (E, bodies, 7): p, q (x, y, z, w)
+    saved = body_q.clone()
+    where = f"seed {SEED}"
+
+    def object_frame(points, pose):  # (E, P, 3) world -> each env's object frame, pose (E, 7)
+        rot = Rotation.from_quat(pose[:, 3:])
+        return np.stack([rot[e].inv().apply(points[e] - pose[e, :3]) for e in range(len(points))])
+
+    def every_step_rows():
+        return cd.recompute_local_geo(encoder).numpy().copy()
+
+    try:
+        # the object among the fingers (the spawn is above the palm, out of most keypoints' sigma_max), cameras on it
+        cd.compute_env()
+        body_q[:, sc.object_body, :3] = torch.from_numpy(cd.keypoints.numpy().mean(1))
+        cd = CameraDexRep.from_env(env, [spec, spec], env_views(env, rng), max_points=160, localgeo="partial",
+                                   localgeo_every=3)  # fmt: skip
+        for step in range(5):
+            if step:  # the object moves: ~1 cm and ~10 degrees
+                pose = body_q[:, sc.object_body].numpy().astype(np.float64)
+                turn = Rotation.from_rotvec(rng.normal(0.0, 0.1, (env.num_envs, 3)))
+                pose[:, 3:] = (turn * Rotation.from_quat(pose[:, 3:])).as_quat()
+                pose[:, :3] += rng.normal(0.0, 0.006, (env.num_envs, 3))
+                body_q[:, sc.object_body] = torch.from_numpy(pose).float()
+            if step == 2:
+                cd.forget(torch.tensor([False, True]))
+            rows = cd.compute_env()["localgeo"].numpy().copy()
+            pose = body_q[:, sc.object_body].numpy().astype(np.float64)
+            counts, pts = cd.cameras.counts.numpy(), cd.cameras.points.numpy().astype(np.float64)
+            near = cd.nearest_index.numpy()
+            if step % 3 == 0:
+                np.testing.assert_allclose(rows, every_step_rows(), atol=1e-6, err_msg=f"{where}, step {step}")
+                pass_counts, pass_points = counts.copy(), object_frame(pts, pose)
+                pass_rows = cd.encode_partial(encoder).numpy()
+                continue
+            here = object_frame(pts, pose)
+            expect = np.zeros((env.num_envs, n, pass_rows.shape[-1]), np.float32)
+            for e in range(env.num_envs):
+                if step == 2 and e == 1:
+                    assert (near[e] >= 0).any(), where  # zeros although it has partial points near its keypoints
+                    continue
+                tree = cKDTree(pass_points[e, : pass_counts[e]])
+                for j in np.flatnonzero(near[e] >= 0):
+                    expect[e, j] = pass_rows[e, tree.query(here[e, near[e, j]])[1]]
+            np.testing.assert_allclose(rows.reshape(expect.shape), expect, atol=1e-5, err_msg=f"{where}, step {step}")
+            assert (near >= 0).sum() >= n // 2 and not np.allclose(rows, every_step_rows()), f"{where}, step {step}"
+    finally:
+        body_q.copy_(saved)

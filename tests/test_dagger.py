@@ -100,12 +100,26 @@ def test_partial_groups_are_dexrep_of_the_camera_cloud(env):
     assert set(env.observation_slices()) >= {"surface_partial", "occupancy_partial", "localgeo_partial"}
 
 
+def test_a_reset_makes_the_cameras_forget_their_encoder_pass(env, monkeypatch):
+    """With camera.localgeo_every > 1 an env's Local-Geo comes from the encoder's last pass over its partial cloud
+    (CameraDexRep.forget; its numbers are tested in test_camera.py): the envs that reset are forgotten, the others
+    kept."""
+    cam = env.cameras[env.scene.hands[0].name]
+    calls = []
+    monkeypatch.setattr(cam, "forget", lambda mask: calls.append(mask.clone()))
+    mask = torch.tensor([False, True])
+    env._reset_envs(mask)
+    assert len(calls) == 1 and torch.equal(calls[0], mask)
+
+
 @pytest.mark.parametrize(
     "sets,match",
     [
         (["env.camera.localgeo=dense"], "camera.localgeo='dense'; use one of ('cached', 'partial')"),
         (["env.localgeo_mode=per_step"], "set env.localgeo_mode=cached or env.camera.localgeo=partial"),
         (["env.camera.fovy=200.0"], "fovy_deg must lie in (0, 180)"),
+        (["env.camera.localgeo_every=0"], "camera.localgeo_every=0; use a whole number >= 1"),
+        (["env.camera.localgeo_every=4"], "set env.camera.localgeo=partial too"),
     ],
 )
 def test_bad_camera_settings_are_one_line_errors_before_the_scene(sets, match):
