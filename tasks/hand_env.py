@@ -197,27 +197,29 @@ class HandEnv:
         return self.scene.spawn_pos
 
     def _init_cameras(self, hands) -> None:
-        """One CameraDexRep per hand whose partial groups the preset uses (CameraCfg), on the env's clouds and
-        encoder; seeded from the env's seed, one noise stream per hand."""
+        """One CameraDexRep per hand whose partial groups the preset uses (CameraCfg)."""
+        groups = self.obs_presets[self.cfg.obs]
+        self.cameras = {}  # hand name -> its CameraDexRep
+        self._partial_obs: dict[str, dict[str, torch.Tensor]] = {}
+        for hand in hands:
+            localgeo = self.cfg.camera.localgeo if self._partial_group("localgeo", hand) in groups else "none"
+            self.cameras[hand.name] = self.camera_features(hand, localgeo)
+
+    def camera_features(self, hand, localgeo: str):
+        """A CameraDexRep of ``hand``'s camera as CameraCfg places it, on the env's clouds and encoder, with Local-Geo
+        ``localgeo`` ("cached", "partial": every ``camera.localgeo_every``-th step, or "none"); seeded from the env's
+        seed, one noise stream per hand. The env computes the cameras of ``self.cameras`` every step."""
         import numpy as np
 
         from dexrep_warp.camera import CameraDexRep
 
-        cam, groups = self.cfg.camera, self.obs_presets[self.cfg.obs]
-        self.cameras: dict[str, CameraDexRep] = {}  # hand name -> its camera features
-        self._partial_obs: dict[str, dict[str, torch.Tensor]] = {}
-        if not hands:
-            return
-        spec = cam.spec()
-        for hand in hands:
-            k = self.scene.hands.index(hand)
-            target = np.asarray(self._camera_target(k), dtype=np.float64) + np.asarray(cam.target_offset)
-            pose = dw.look_at(target + np.asarray(cam.eye_offset), target)
-            localgeo = cam.localgeo if self._partial_group("localgeo", hand) in groups else "none"
-            self.cameras[hand.name] = CameraDexRep.from_env(
-                self, spec, pose[None], cam.max_points, hand=hand.name, localgeo=localgeo,
-                localgeo_every=cam.localgeo_every if localgeo == "partial" else 1, noise_sigma=cam.noise_sigma,
-                seed=(self.cfg.seed * 7919 + k) % 2**31, bvh=cam.bvh)  # fmt: skip
+        cam, k = self.cfg.camera, self.scene.hands.index(hand)
+        target = np.asarray(self._camera_target(k), dtype=np.float64) + np.asarray(cam.target_offset)
+        pose = dw.look_at(target + np.asarray(cam.eye_offset), target)
+        return CameraDexRep.from_env(
+            self, cam.spec(), pose[None], cam.max_points, hand=hand.name, localgeo=localgeo,
+            localgeo_every=cam.localgeo_every if localgeo == "partial" else 1, noise_sigma=cam.noise_sigma,
+            seed=(self.cfg.seed * 7919 + k) % 2**31, bvh=cam.bvh)  # fmt: skip
 
     def _dexrep_spec(self, hand) -> dw.HandSpec:
         """A hand's keypoints and anchor (its record's) with the task's feature parameters; a task may reduce them."""

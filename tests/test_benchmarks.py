@@ -65,9 +65,11 @@ def test_bench_env_runs_every_stage(tmp_path):
     bench_env.main(["--commit", "dry-run", "--out", str(tmp_path)])
     r = records(tmp_path / "bench_env.json")
     assert not [n for n in r if n.startswith("failed")]
+    labels = bench_env.camera_labels()
+    camera = [f"camera+dexrep[{c}]" for c in labels] + [f"env[camera, {c}]" for c in labels]
     stages = ("mjwarp", "mjwarp[no rne]", "physics", "env", "env[scan search]", "env[objects fixed]",
               "redraw_objects[row copy]", "notify_model_changed[set_const]", "env+policy",
-              "env[per_step bf16]", "physics[last]")  # fmt: skip
+              "env[per_step bf16]", "physics[last]", *camera)  # fmt: skip
     for stage in stages:
         assert r[f"env_step_ms[{stage}]"]["value"] > 0, stage
         # the solver state after each stage: iterations within the model's cap (100)
@@ -77,6 +79,8 @@ def test_bench_env_runs_every_stage(tmp_path):
     # and contacts: the objects spawn on the palm, so some stage ends with objects touching the hand
     assert max(r[f"contacts_per_world[{stage}]"]["value"] for stage in stages) > 0
     assert r["env_vs_physics_throughput"]["value"] > 0
+    for label in bench_env.camera_labels():
+        assert r[f"env_vs_physics_throughput[camera, {label}]"]["value"] > 0, label
     # the per-part breakdown of an env step covers the step: each part took time, and together no more than it
     parts = {n[len("env_step_part_ms[") : -1]: v["value"] for n, v in r.items() if n.startswith("env_step_part_ms[")}
     assert set(bench_env.ENV_STEP_PARTS) | {"other", "total"} <= set(parts)

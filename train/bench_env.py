@@ -153,6 +153,14 @@ def breakdown_env_step(env, env_step, path: Path, steps: int = 20) -> dict[str, 
     return parts
 
 
+# the depth-camera stages: (camera.localgeo, camera.localgeo_every)
+CAMERA_STAGES = (("cached", 1), ("partial", 1), ("partial", 4))
+
+
+def camera_labels() -> list[str]:
+    return [f"localgeo {g}" + (f" every {n}" if n > 1 else "") for g, n in CAMERA_STAGES]
+
+
 def main(argv=None):
     return checked_main("bench_env.py", bench, argv)
 
@@ -345,6 +353,24 @@ def bench(argv=None):
         cached, env.localgeo = env.localgeo, per_step
         stage("env[per_step bf16]", env_step, max(10, args.reps // 5))
         env.localgeo = cached
+        # the partial-cloud presets' depth camera (env.camera: 64 x 64 pixels per env), its capture and DexRep alone
+        # and in the env step, for each way of computing Local-Geo (the encoder's passes: fewer reps)
+        for (localgeo, every), label in zip(CAMERA_STAGES, camera_labels()):
+            env.cfg.camera.localgeo_every = every
+            reps = args.reps if localgeo == "cached" else max(10, args.reps // 5)
+            try:
+                cam = env.camera_features(sc.hands[0], localgeo)
+            except Exception as e:
+                traceback.print_exc()
+                records.append({"name": f"failed[camera, {label}]", "card": card, "commit": args.commit, "envs": E,
+                                "error": f"{type(e).__name__}: {e}"})  # fmt: skip
+                continue
+            env.cameras = {sc.hands[0].name: cam}  # computed by every env step from here on
+            stage(f"camera+dexrep[{label}]", cam.compute_env, reps)
+            stage(f"env[camera, {label}]", env_step, reps)
+            env.cameras = {}
+            del cam
+        env.cfg.camera.localgeo_every = 1
         if ON_GPU:  # the whole control step as one CUDA graph (HandEnvCfg.step_graph); last: it is captured once
             env.cfg.step_graph = True
             stage("env[step graph]", env_step)
@@ -370,10 +396,11 @@ def bench(argv=None):
         stage("physics[last]", physics)
         peak = torch.cuda.max_memory_allocated() / 2**30 if ON_GPU else 0.0
         unstable = int(env._unstable_total)
-        if "physics" in results and "env" in results:
-            ratio = results["physics"] / results["env"]
-            print(f"[{E} envs] env/physics throughput ratio {ratio:.3f}", flush=True)
-            record("env_vs_physics_throughput", E, ratio, "ratio")
+        for name, suffix in [("env", "")] + [(f"env[camera, {s}]", f"[camera, {s}]") for s in camera_labels()]:
+            if "physics" in results and name in results:
+                ratio = results["physics"] / results[name]
+                print(f"[{E} envs] {name}/physics throughput ratio {ratio:.3f}", flush=True)
+                record(f"env_vs_physics_throughput{suffix}", E, ratio, "ratio")
         print(f"[{E} envs] peak torch memory {peak:.1f} GiB; unstable resets {unstable}", flush=True)
         record("peak_torch_memory", E, peak, "GiB")
         record("build_time", E, build_s, "s")
