@@ -114,8 +114,8 @@ def test_bad_settings():
         get_task("grasp").env_cfg(hand="shadow")
 
 
-@pytest.mark.xfail(strict=True, reason="the scripted top-down close does not hold the cube yet: the fingers curl "
-                   "onto its top and push it out, the object rises < 1 mm (docs/grasp.md)")  # fmt: skip
+@pytest.mark.xfail(strict=True, reason="the scripted top-down close does not hold the cube yet: the fingers press "
+                   "on the table and the thumb pushes the cube sideways; it rises < 1 mm (docs/grasp.md)")  # fmt: skip
 def test_scripted_grasp_lifts_a_light_object():
     """Lower the palm over a 50 g cube, close the fingers around it, lift the wrist 20 cm: the cube rises >= 5 cm."""
     env = make_env(num_envs=1, objects=("cubesmall",), obs="base", object_mass=0.05, episode_length=1000)
