@@ -1,7 +1,7 @@
 """The grasp env on Warp's CPU device (2 worlds) and its pure parts: the reward terms against hand-computed values, the
 object at rest after a reset, fingertip distances and penetration against numpy, success and falls, the joint order
-against MuJoCo's model, the arm servos, fewer fingers, and the demo replay (resampling, tendons, grip, recording,
-the test split refused)."""
+against MuJoCo's model, the arm servos, fewer fingers, and the demo replay (resampling, tendons, squeeze, raise,
+recording, the test split refused)."""
 
 from __future__ import annotations
 
@@ -14,24 +14,29 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+import trimesh
 import warp as wp
 from helpers import hold, place_object
 from scipy.spatial.transform import Rotation
 
 from dexrep_warp.assets import manifest as mf
 from dexrep_warp.dapg import load_demo_pairs
+from dexrep_warp.demos import myodm
 from dexrep_warp.demos.replay import (
-    FINGER_JOINTS,
     ReplayCfg,
     ReplayResult,
     demo_actions,
-    grip_targets,
     lead_targets,
+    raise_targets,
     replay_demos,
+    replay_steps,
+    replay_targets,
     resample,
     settle_targets,
+    squeeze_offsets,
+    squeeze_targets,
 )
-from dexrep_warp.demos.retarget import ARM, JOINTS, adroit_xml, project_to_tendons, tendon_limits
+from dexrep_warp.demos.retarget import ARM, JOINTS, AdroitRetargeter, adroit_xml, project_to_tendons, tendon_limits
 from dexrep_warp.tasks import get_task, mdp
 from dexrep_warp.tasks.grasp import FINGER_BODIES, FINGERS, PREGRASP, kept_fingers
 
@@ -312,7 +317,7 @@ def test_finger_settings():
             kept_fingers(bad)
 
 
-def test_resample_tendons_and_grip(rng):
+def test_resample_tendons_and_squeeze_ramp(rng):
     q = rng.uniform(-1, 1, (7, 30))
     out = resample(q, fps=50.0, control_dt=0.01)  # 0.12 s -> 12 steps, the last the last frame
     t = np.arange(1, 13) * 0.01
@@ -327,16 +332,65 @@ def test_resample_tendons_and_grip(rng):
     v = p @ A.T
     assert (v >= lo - 1e-9).all() and (v <= hi + 1e-9).all() and (p >= lower).all() and (p <= upper).all()
     np.testing.assert_allclose(project_to_tendons(p), p, atol=1e-12)
-    # grip: from `lead` frames before the first held frame, the finger joints go grip x their closing further
+    # squeeze: the offsets ramp in over `lead` frames up to the last frame before the first held one, then stay
     held = np.zeros(7, dtype=bool)
     held[4:] = True
-    g = grip_targets(q, held, grip=0.5, lead=2)
-    fingers = [JOINTS.index(n) for n in FINGER_JOINTS]
-    others = [j for j in range(30) if j not in fingers]
-    ramp = np.array([0, 0, 0, 0.5, 1, 1, 1])
-    np.testing.assert_allclose(g[:, fingers], q[:, fingers] + 0.5 * ramp[:, None] * (q[4, fingers] - q[0, fingers]))
-    np.testing.assert_array_equal(g[:, others], q[:, others])
-    np.testing.assert_array_equal(grip_targets(q, np.zeros(7, dtype=bool), 0.5, 2), q)  # never lifted: unchanged
+    offsets = rng.normal(size=30)
+    ramp = np.array([0, 0, 0.5, 1, 1, 1, 1])  # last frame before lift-off: 3; from frame 3 - 2 on
+    np.testing.assert_allclose(squeeze_targets(q, held, offsets, lead=2), q + ramp[:, None] * offsets[None])
+    np.testing.assert_array_equal(squeeze_targets(q, np.zeros(7, dtype=bool), offsets, 2), q)  # never lifted
+
+
+def test_squeeze_offsets_press_each_touching_fingertip_with_the_force(rng, monkeypatch):
+    """Against a sphere of random size and pose touching one random fingertip: that finger's offset is J^T F n / kp
+    (J by finite differences of the fingertip sphere's centre, n the inward normal, kp its servos' gains), the offset
+    of a fingertip farther than `touch` is zero, and a demo that never lifts gets none."""
+    rt = AdroitRetargeter(scale=1.0)
+    lower, upper = tendon_limits()[3:]
+    q = project_to_tendons(rng.uniform(lower, upper, (1, 30)))[0]
+    tips = rt.keypoints(q)[list(myodm.TIP_INDEX)]
+    k = int(rng.integers(5))
+    radius, gap, force, touch = rng.uniform(0.02, 0.06), rng.uniform(0.0, 0.002), rng.uniform(1.0, 10.0), 0.003
+    u = Rotation.random(random_state=int(rng.integers(2**31))).apply([1.0, 0.0, 0.0])  # object centre -> tip
+    centre = tips[k] - (radius + rt.tip_radius[k] + gap) * u
+    rot = Rotation.random(random_state=int(rng.integers(2**31)))
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=radius)
+    monkeypatch.setattr(myodm, "object_mesh", lambda name: myodm.ObjectMesh(name, sphere, np.zeros(3)))
+    held = np.array([False, False, True])
+    pose = np.r_[centre, rot.as_quat()[[3, 0, 1, 2]]]
+    demo = {"object": "apple", "q": np.tile(q, (3, 1)), "held": held, "object_pose": np.tile(pose, (3, 1))}
+    out = squeeze_offsets(demo, force, touch, rt)
+    m = mujoco.MjModel.from_xml_path(str(adroit_xml()))
+    kp = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[a, 0]): m.actuator_gainprm[a, 0]
+          for a in range(m.nu)}  # fmt: skip
+    # the polygonal sphere's surface lies within 0.1 % of the radius of the exact sphere's
+    gaps = np.linalg.norm(tips - centre, axis=1) - radius - rt.tip_radius
+    for i, f in enumerate(myodm.FINGERS):
+        cols = [j for j, n in enumerate(JOINTS) if n.startswith(f.upper() + "J")]
+        if gaps[i] > touch + 1e-3 * radius:
+            np.testing.assert_array_equal(out[cols], 0.0)
+            continue
+        if gaps[i] > touch - 1e-3 * radius and i != k:
+            continue  # on the edge of `touch`
+        jac = np.zeros((3, len(cols)))
+        for c, j in enumerate(cols):
+            dq = np.zeros(30)
+            dq[j] = 1e-6
+            jac[:, c] = (rt.keypoints(q + dq)[myodm.TIP_INDEX[i]] - rt.keypoints(q - dq)[myodm.TIP_INDEX[i]]) / 2e-6
+        # inward: from a fingertip sphere's centre outside the object to its nearest surface point (for one inside:
+        # from that point to the centre)
+        local = rot.inv().apply(tips[i] - centre)
+        nearest = trimesh.proximity.closest_point(sphere, local[None])[0][0]
+        inside = bool(sphere.contains(local[None])[0])
+        inward = rot.apply(nearest - local) / np.linalg.norm(nearest - local) * (-1.0 if inside else 1.0)
+        want = jac.T @ (force * inward) / np.array([kp[JOINTS[j]] for j in cols])
+        np.testing.assert_allclose(out[cols], want, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(out[:8], 0.0)  # the arm and the wrist
+    assert np.abs(out[[j for j, n in enumerate(JOINTS) if n.startswith(myodm.FINGERS[k].upper() + "J")]]).max() > 0
+    never = squeeze_offsets(demo | {"held": np.zeros(3, bool)}, force, touch, rt)
+    np.testing.assert_array_equal(never, 0.0)
+    with pytest.raises(ValueError, match="force"):
+        squeeze_offsets(demo, -1.0, touch, rt)
 
 
 def test_arm_lead_and_settle(rng):
@@ -362,6 +416,34 @@ def test_arm_lead_and_settle(rng):
     np.testing.assert_array_equal(settle_targets(targets, held, 0.5, 0), targets)
 
 
+def test_replay_targets_pause_without_lead_then_raise_and_hold(rng):
+    """The schedule: resampled, paused before lift-off, the forearm raised, held; the arm's columns led afterwards,
+    so the paused arm target is the pre-lift frame's own."""
+    q = project_to_tendons(rng.uniform(*tendon_limits()[3:], (7, 30)))
+    q[:, JOINTS.index("ARTy")] = rng.uniform(0.0, 0.1, 7)  # room for the raise below the slide's upper end
+    held = np.zeros(7, dtype=bool)
+    held[4:] = True
+    demo = {"q": q, "held": held, "fps": 50.0}
+    cfg = ReplayCfg(speed=1.0, settle_steps=3, raise_height=rng.uniform(0.01, 0.08), raise_steps=4, hold_steps=2,
+                    arm_lead=0.02)  # fmt: skip
+    out = replay_targets(demo, cfg, 0.01)
+    assert out.shape == (12 + 3 + 4 + 2, 30) and replay_steps(demo, cfg, 0.01) == len(out)
+    base = settle_targets(resample(q, 50.0, 0.01), held, 0.5, 3)  # 15 steps; steps 5-8 play frame 3
+    y = JOINTS.index("ARTy")
+    up = np.repeat(base[-1:], 4, 0)
+    up[:, y] += cfg.raise_height * np.arange(1, 5) / 4
+    want = np.concatenate([base, up, np.repeat(up[-1:], 2, 0)])
+    arm = [JOINTS.index(n) for n in ARM]
+    lead = np.minimum(np.arange(len(want)) + 2, len(want) - 1)  # 0.02 s = 2 steps ahead
+    want[:, arm] = want[lead][:, arm]
+    np.testing.assert_allclose(out, want, atol=1e-12)
+    np.testing.assert_allclose(out[5, arm], q[3, arm], atol=1e-12)  # in the pause the arm aims at frame 3 itself
+    np.testing.assert_allclose(out[-1, y] - base[-1, y], cfg.raise_height, atol=1e-12)
+    np.testing.assert_array_equal(raise_targets(base, 0.05, 0), base)
+    top = raise_targets(np.tile(tendon_limits()[4], (2, 1)), 0.05, 3)  # at the slide's upper end: stays there
+    np.testing.assert_array_equal(top[:, y], tendon_limits()[4][y])
+
+
 def demo_at_rest(env, e: int, frames: int = 6) -> dict:
     """A demo of env e's object as it rests now, the hand at its pre-grasp pose with the arm rising 2 cm."""
     sc = env.scene
@@ -375,7 +457,7 @@ def demo_at_rest(env, e: int, frames: int = 6) -> dict:
 def test_replay_records_pairs_and_refuses_test_objects(env):
     env.reset()
     demos = [demo_at_rest(env, 0), demo_at_rest(env, 1, frames=4)]
-    cfg = ReplayCfg(hold_steps=3, min_lift=-1.0, speed=1.0)  # keep whatever runs to its end
+    cfg = ReplayCfg(hold_steps=3, min_lift=-1.0, speed=1.0, raise_steps=0)  # keep whatever runs to its end
     result = replay_demos(env, demos, cfg)
     steps = [10 + 3, 6 + 3]  # (frames - 1) / 50 Hz at 100 Hz, then the hold
     assert result.kept.tolist() == [True, True] and result.steps.tolist() == steps

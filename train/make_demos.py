@@ -106,9 +106,10 @@ def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
         raise ValueError(f"--obs {obs}: use one of {sorted(spec.obs_presets)}")
     cfg = spec.env_cfg()
     cfg.device, cfg.obs, cfg.num_envs, cfg.objects = device, obs, len(demos), tuple(d["object"] for d in demos)
-    # the replay's episodes hold the longest demo (its pause before lift-off and hold included)
+    # the replay's episodes outlast the longest demo (its pause before lift-off and hold included): the time-out
+    # resets an env at its episode's last step
     control_dt = cfg.scene.control_dt
-    cfg.episode_length = max(cfg.episode_length, *(replay_steps(d, ReplayCfg(), control_dt) for d in demos))
+    cfg.episode_length = max(cfg.episode_length, 1 + max(replay_steps(d, ReplayCfg(), control_dt) for d in demos))
     t0 = time.time()
     result = replay_demos(spec.env(cfg, verbose=False), demos, ReplayCfg())
     outcome = zip(result.objects, result.kept, result.lift, result.max_lift, result.steps)

@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from dexrep_warp.demos.retarget import ARM, JOINTS, adroit_xml, project_to_tendons
+from dexrep_warp.demos.retarget import ARM, JOINTS, adroit_xml, project_to_tendons, tendon_limits
 from dexrep_warp.demos.split import check_train_object
 
 
@@ -73,43 +73,116 @@ def settle_targets(targets: np.ndarray, held: np.ndarray, rate: float, settle: i
     return np.concatenate([targets[: k + 1], np.repeat(targets[k : k + 1], settle, axis=0), targets[k + 1 :]])
 
 
-FINGER_JOINTS = JOINTS[8:]  # the fingers' and thumb's joints (after the arm's six and the wrist's two)
+def _finger_columns(finger: str) -> list[int]:
+    return [j for j, n in enumerate(JOINTS) if n.startswith(finger.upper() + "J")]
 
 
-def grip_targets(q: np.ndarray, held: np.ndarray, grip: float, lead: int) -> np.ndarray:
-    """(T, 30) demo joints -> targets that squeeze: from ``lead`` frames before the object leaves the table (the first
-    ``held`` frame) on, each finger joint is driven ``grip`` x its demo change from the first frame to that one
-    further, ramped in linearly. The retargeted fingertips only touch the surface, where position servos press with
-    no force; this closes them past it along the demo's own closing motion."""
+def squeeze_offsets(demo: dict, force: float, touch: float, retargeter=None) -> np.ndarray:
+    """(30,) joint offsets (demo order) that make the fingertips touching the object press on it with ``force`` (N).
+
+    At the last frame before the object leaves the table, each fingertip sphere within ``touch`` (m) of the object's
+    surface gets the offset J^T (force n) / kp on its finger's joints: n the inward surface normal at the sphere's
+    nearest surface point, J the sphere centre's Jacobian in those joints, kp their servos' gains. A position servo
+    stopped at the surface with its target offset by dq exerts kp dq = J^T F, the torque of the fingertip force F:
+    the retargeted fingertips only touch the surface, where servos tracking them press with no force. Zero for a
+    demo that never lifts its object. ``retargeter``: an ``AdroitRetargeter`` for the kinematics (one is built)."""
+    import mujoco
+    from scipy.spatial.transform import Rotation
+
+    from dexrep_warp.demos.myodm import FINGERS, TIP_INDEX, object_mesh, to_object_frame
+    from dexrep_warp.demos.retarget import AdroitRetargeter
+
+    if not (np.isfinite(force) and force >= 0 and np.isfinite(touch) and touch >= 0):
+        raise ValueError(f"squeeze_offsets: force {force} N, touch {touch} m; give numbers >= 0")
+    offsets = np.zeros(len(JOINTS))
+    lifted = np.flatnonzero(demo["held"])
+    if force == 0.0 or not len(lifted) or lifted[0] == 0:
+        return offsets
+    t = int(lifted[0]) - 1
+    rt = retargeter or AdroitRetargeter(scale=1.0)
+    q = project_to_tendons(np.asarray(demo["q"], np.float64))[t]
+    points, jac = rt.keypoints(q, jacobian=True)
+    pose = np.asarray(demo["object_pose"], np.float64)[t]
+    tips = points[list(TIP_INDEX)]
+    dist, _, normal = object_mesh(demo["object"]).signed_distance(to_object_frame(tips[None], pose[None])[0])
+    inward = -Rotation.from_quat(pose[[4, 5, 6, 3]]).apply(normal)  # object frame -> world
+    m = rt.model
+    kp = np.zeros(len(JOINTS))
+    for a in range(m.nu):
+        kp[JOINTS.index(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[a, 0]))] = m.actuator_gainprm[
+            a, 0
+        ]
+    for i, (f, k) in enumerate(zip(FINGERS, TIP_INDEX)):
+        if dist[i] - rt.tip_radius[i] > touch:
+            continue
+        cols = _finger_columns(f)
+        offsets[cols] = jac[k][:, cols].T @ (force * inward[i]) / kp[cols]
+    return offsets
+
+
+def squeeze_targets(q: np.ndarray, held: np.ndarray, offsets: np.ndarray, lead: int) -> np.ndarray:
+    """(T, 30) demo joints + ``offsets`` (``squeeze_offsets``), ramped in linearly over the ``lead`` frames up to the
+    last frame before the object leaves the table (the first ``held`` frame) and kept from there on."""
     q = np.array(q, dtype=np.float64)
     lifted = np.flatnonzero(held)
-    if grip == 0.0 or not len(lifted):
+    if not len(lifted):
         return q
-    lift = int(lifted[0])
-    fingers = [JOINTS.index(n) for n in FINGER_JOINTS]
-    closing = q[lift, fingers] - q[0, fingers]
-    ramp = np.clip((np.arange(len(q)) - (lift - lead)) / max(lead, 1), 0.0, 1.0)
-    q[:, fingers] += grip * ramp[:, None] * closing
-    return q
+    last = int(lifted[0]) - 1
+    ramp = np.clip((np.arange(len(q)) - (last - lead)) / max(lead, 1), 0.0, 1.0)
+    return q + ramp[:, None] * np.asarray(offsets)[None]
 
 
 @dataclasses.dataclass
 class ReplayCfg:
-    hold_steps: int = 50  # control steps (0.5 s at 100 Hz) at the last frame's targets after the demo
+    hold_steps: int = 50  # control steps (0.5 s at 100 Hz) at the last targets after the demo and the raise
     min_lift: float = 0.03  # m: the object's rise above its start at the end of the hold that keeps a demo
     speed: float = 0.5  # of the demo's real time: the arm's servos lag a fast approach (docs/demos.md)
-    grip: float = 0.5  # grip_targets: the fingers closed this much further than the demo from before lift-off on
-    grip_lead: int = 5  # frames before lift-off that the grip ramps in over
-    arm_lead: float = 0.1  # s the arm's targets run ahead of the demo (lead_targets): the arm servos' kd / kp
+    squeeze: float = 5.0  # N each fingertip touching the object presses with from before lift-off on (squeeze_offsets)
+    touch: float = 0.01  # m: a fingertip sphere this close to the surface before lift-off squeezes
+    squeeze_lead: int = 5  # frames up to the last one before lift-off that the squeeze ramps in over
+    # s the arm's targets run ahead of the played targets (lead_targets, after the settle pause: a paused target
+    # needs no lead): the arm servos' kd / kp
+    arm_lead: float = 0.1
     settle_steps: int = 50  # control steps the targets pause at the last frame before lift-off (settle_targets)
+    raise_height: float = 0.05  # m the forearm rises after the demo's last frame (raise_targets) ...
+    raise_steps: int = 50  # ... over this many control steps, before the hold
+
+
+def raise_targets(targets: np.ndarray, height: float, steps: int) -> np.ndarray:
+    """(K, 30) targets followed by ``steps`` more that raise the forearm's vertical slide (ARTy, world +z) by ``height``
+    (m) from the last target, linearly, kept within its range: the retargeted hand follows the object's surface, not
+    its height (the wrist rises a median 3 cm while GRAB's objects rise 4-10 cm; the slide starts at its lower end in
+    many demos), so a replayed grasp is lifted clear of the table before it is judged."""
+    if steps == 0 or height == 0.0:
+        return targets
+    j = JOINTS.index("ARTy")
+    lower, upper = tendon_limits()[3:]
+    up = np.repeat(targets[-1:], steps, axis=0)
+    up[:, j] = np.clip(up[:, j] + height * np.arange(1, steps + 1) / steps, lower[j], upper[j])
+    return np.concatenate([targets, up])
+
+
+def replay_targets(demo: dict, cfg: ReplayCfg, control_dt: float, offsets: np.ndarray | None = None) -> np.ndarray:
+    """(K, 30) the position targets (demo joint order) of the K control steps ``replay_demos`` plays ``demo`` for:
+    the demo with ``offsets`` squeezed in (``squeeze_targets``; None: none), on the tendon couplings, at ``cfg.speed``
+    (``resample``), paused before lift-off (``settle_targets``), then the forearm raised (``raise_targets``) and held
+    ``hold_steps``; the arm's columns run ``arm_lead`` ahead (``lead_targets``, last: a paused target needs no
+    lead)."""
+    q = np.asarray(demo["q"], np.float64)
+    if offsets is not None:
+        q = squeeze_targets(q, demo["held"], offsets, cfg.squeeze_lead)
+    rate = demo["fps"] * cfg.speed * control_dt
+    played = settle_targets(resample(project_to_tendons(q), demo["fps"] * cfg.speed, control_dt), demo["held"], rate,
+                            cfg.settle_steps)  # fmt: skip
+    played = raise_targets(played, cfg.raise_height, cfg.raise_steps)
+    played = np.concatenate([played, np.repeat(played[-1:], cfg.hold_steps, axis=0)])
+    return lead_targets(played, cfg.arm_lead / control_dt, [JOINTS.index(n) for n in ARM])
 
 
 def replay_steps(demo: dict, cfg: ReplayCfg, control_dt: float) -> int:
-    """The control steps ``replay_demos`` plays ``demo`` for (the env's episodes must be at least this long)."""
-    rate = demo["fps"] * cfg.speed * control_dt
-    played = settle_targets(resample(demo["q"], demo["fps"] * cfg.speed, control_dt), demo["held"], rate,
-                            cfg.settle_steps)  # fmt: skip
-    return len(played) + cfg.hold_steps
+    """The control steps ``replay_demos`` plays ``demo`` for (the env's episodes must be longer: an episode's
+    time-out resets the env at its last step)."""
+    return len(replay_targets(demo, cfg, control_dt))
 
 
 @dataclasses.dataclass
@@ -144,6 +217,12 @@ def replay_demos(env, demos: list[dict], cfg: ReplayCfg | None = None) -> Replay
         raise ValueError("replay_demos: no demos given")
     for d in demos:
         check_train_object(d["object"])  # the test split never enters the demos
+    retargeter = None
+    if cfg.squeeze > 0 and any(np.asarray(d["held"]).any() for d in demos):
+        from dexrep_warp.demos.retarget import AdroitRetargeter
+
+        retargeter = AdroitRetargeter(scale=1.0)  # its MuJoCo kinematics only
+    offsets = {id(d): squeeze_offsets(d, cfg.squeeze, cfg.touch, retargeter) for d in demos}
     names = env.scene.object_names
     missing = sorted({d["object"] for d in demos} - set(names))
     if missing:
@@ -157,19 +236,14 @@ def replay_demos(env, demos: list[dict], cfg: ReplayCfg | None = None) -> Replay
     for first in range(0, len(demos), E):
         batch = demos[first : first + E]
         slots = batch + [batch[0]] * (E - len(batch))
-        joints = [project_to_tendons(d["q"])[:, perm] for d in slots]
-        arm = [JOINTS.index(n) for n in ARM]
-        squeezed = [lead_targets(project_to_tendons(grip_targets(d["q"], d["held"], cfg.grip, cfg.grip_lead)),
-                                 cfg.arm_lead * d["fps"] * cfg.speed, arm)[:, perm] for d in slots]  # fmt: skip
-        targets = [settle_targets(resample(q, d["fps"] * cfg.speed, control_dt), d["held"],
-                                  d["fps"] * cfg.speed * control_dt, cfg.settle_steps)
-                   for q, d in zip(squeezed, slots)]  # fmt: skip
-        length = np.array([len(t) + cfg.hold_steps for t in targets])
-        if length.max() > env.max_episode_length:
+        targets = [replay_targets(d, cfg, control_dt, offsets[id(d)])[:, perm] for d in slots]
+        q0 = torch.tensor(np.stack([project_to_tendons(d["q"])[0, perm] for d in slots]), dtype=torch.float32,
+                          device=dev)  # fmt: skip
+        length = np.array([len(t) for t in targets])
+        if length.max() >= env.max_episode_length:  # the time-out at an episode's last step resets the env
             raise ValueError(f"replay_demos: a demo needs {length.max()} steps, the env's episodes have "
-                             f"{env.max_episode_length}; raise env.episode_length or lower hold_steps")  # fmt: skip
+                             f"{env.max_episode_length}; raise env.episode_length above it")  # fmt: skip
         ids = torch.tensor([names.index(d["object"]) for d in slots], device=dev)
-        q0 = torch.tensor(np.stack([q[0] for q in joints]), dtype=torch.float32, device=dev)
         pose = np.stack([d["object_pose"][0] for d in slots])
         pose = np.concatenate([pose[:, :3], pose[:, 4:7], pose[:, 3:4]], 1)  # (w, x, y, z) -> (x, y, z, w)
         obs = env.reset_to(ids, q0, torch.tensor(pose, dtype=torch.float32, device=dev))
