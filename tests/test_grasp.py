@@ -515,7 +515,7 @@ def test_replayed_pairs_are_written_per_object_in_the_dapg_format(tmp_path):
 
 @pytest.mark.skipif(not _ASSETS, reason="the MyoDM clips are not installed (assets-requirements.txt)")
 def test_make_demos_replay_writes_its_outcome(tmp_path, capsys):
-    """The real pipeline: one short retargeted demo, replayed; its outcome and (for a kept demo) its pairs written."""
+    """The real pipeline: one short retargeted demo, replayed and kept; its outcome and its pairs written."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
     import make_demos
 
@@ -523,12 +523,11 @@ def test_make_demos_replay_writes_its_outcome(tmp_path, capsys):
                               str(tmp_path), "--replay", "--obs", "base"])  # fmt: skip
     rows = json.loads((tmp_path / "replay.json").read_text())["demos"]
     assert [r["object"] for r in rows] == ["apple"] and rows == report["replay"]["demos"]
-    assert rows[0]["kept"] == (rows[0]["lift_m"] >= ReplayCfg().min_lift) and rows[0]["max_lift_m"] >= rows[0]["lift_m"]
+    # the clip's grasp holds: squeezed, raised and held, the apple ends lifted
+    assert rows[0]["kept"] and rows[0]["lift_m"] >= ReplayCfg().min_lift and rows[0]["max_lift_m"] >= rows[0]["lift_m"]
     pairs = tmp_path / "pairs" / "apple.npz"
-    assert pairs.is_file() == rows[0]["kept"]
-    if rows[0]["kept"]:  # the file run.py --demos reads
-        demo_pairs = load_demo_pairs(pairs)
-        assert demo_pairs.obs["prop"].shape == (rows[0]["steps"], 105) == (len(demo_pairs), 105)
+    demo_pairs = load_demo_pairs(pairs)  # the file run.py --demos reads
+    assert demo_pairs.obs["prop"].shape == (rows[0]["steps"], 105) == (len(demo_pairs), 105)
     assert "replay: " in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
         make_demos.main(["--objects", "mug", "--replay_only", "--out", str(tmp_path)])
