@@ -137,7 +137,7 @@ class ReplayCfg:
     hold_steps: int = 50  # control steps (0.5 s at 100 Hz) at the last targets after the demo and the raise
     min_lift: float = 0.03  # m: the object's rise above its start at the end of the hold that keeps a demo
     speed: float = 0.5  # of the demo's real time: the arm's servos lag a fast approach (docs/demos.md)
-    squeeze: float = 5.0  # N each fingertip touching the object presses with from before lift-off on (squeeze_offsets)
+    squeeze: float = 5.0  # N each fingertip within touch presses with from before lift-off on (squeeze_offsets)
     touch: float = 0.02  # m: a fingertip sphere this close to the surface before lift-off squeezes
     squeeze_lead: int = 5  # frames up to the last one before lift-off that the squeeze ramps in over
     # s the arm's targets run ahead of the played targets (lead_targets, after the settle pause: a paused target
