@@ -32,7 +32,7 @@ _GOAL_RGBA = (0.2, 0.85, 0.3, 0.35)
 _FLOOR_RGBA = (0.82, 0.84, 0.86, 1.0)
 
 
-def _gl_context(width: int, height: int):
+def gl_context(width: int, height: int):
     """MuJoCo's GL context for ``MUJOCO_GL`` (default egl: no display needed). Chosen here rather than at
     ``import mujoco``, which Newton does long before a video is asked for."""
     backend = os.environ.get("MUJOCO_GL", "egl").lower()
@@ -79,7 +79,7 @@ class WorldCamera:
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.lookat[:] = scene.spawn_pos
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
-        self._gl = _gl_context(width, height)
+        self._gl = gl_context(width, height)
         self._gl.make_current()
         font = mujoco.mjtFontScale.mjFONTSCALE_150 if width >= 360 else mujoco.mjtFontScale.mjFONTSCALE_100
         self._scene = mujoco.MjvScene(self.model, maxgeom=2 * self.model.ngeom + 100)

@@ -222,13 +222,24 @@ def test_output_file_round_trip(demo, result, tmp_path):
 
 
 def test_make_demos_writes_one_object(tmp_path, capsys):
-    report = make_demos.main(["--objects", "apple", "--clip", CLIP, "--max_frames", "8", "--out", str(tmp_path)])
+    report = make_demos.main(["--objects", "apple", "--clip", CLIP, "--max_frames", "8", "--out", str(tmp_path),
+                              "--pictures"])  # fmt: skip
     out = capsys.readouterr().out
     assert "apple" in out and "1 demo(s), 8 frames" in out
     d = load_demo(tmp_path / "apple.npz")
     assert d["q"].shape == (8, 30) and d["clip_frames"][-1] == 22
     assert (tmp_path / "summary.json").is_file() and report["objects"][0]["clip"] == CLIP
     assert set(d["settings"]["placement"]) == {"yaw_deg", "x", "y"}
+    # the picture: the human grasp beside the retargeted one, the (orange) object drawn in each half
+    import imageio.v3 as iio
+
+    image = iio.imread(tmp_path / "pictures" / "apple.png").astype(int)
+    assert report["pictures"] == [str(tmp_path / "pictures" / "apple.png")] and image.shape == (360, 720, 3)
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    orange = (r > 140) & (r - b > 80) & (g > 0.3 * r) & (g < 0.8 * r)
+    for half in (orange[:, :360], orange[:, 360:]):
+        assert half.sum() > 500, half.sum()
+    assert np.abs(image[:, :360] - image[:, 360:]).mean() > 10  # two different hands and worlds
 
 
 def test_retargeted_frames_keep_the_tendon_couplings(demo, retargeter, result):

@@ -5,6 +5,7 @@
     python train/make_demos.py --objects mug --clip mug_pass1   # one clip instead of the best of the object's clips
     python train/make_demos.py --replay                         # + replay them in the grasp env, keep those that lift
     python train/make_demos.py --replay_only --out logs/demos   # replay the demos already in OUT
+    python train/make_demos.py --objects apple --pictures       # + OUT/pictures/apple.png: human and Adroit grasp
 
 Per object: its MyoDM clips (envpool-assets-mujoco-large 0.4.0) cropped from the hand within --approach of the object
 to the lift (the object --lift_height above its rest), the MyoHand's keypoints in the object frame, each clip placed
@@ -51,6 +52,9 @@ def parse(argv):
     )
     p.add_argument("--replay", action="store_true", help="replay the demos in the grasp env and keep those that lift")
     p.add_argument("--replay_only", action="store_true", help="replay the demos already in --out; make none")
+    p.add_argument("--pictures", action="store_true",
+                   help="also draw each demo's lift frame, the MyoHand beside the Adroit, as OUT/pictures/<object>.png "
+                        "(MuJoCo's renderer: EGL, or MUJOCO_GL=osmesa)")  # fmt: skip
     p.add_argument("--device", default="cpu", help="the replay env's device (default cpu)")
     p.add_argument("--obs", default="dexrep", help="observation preset recorded by the replay (grasp --obs presets)")
     args = p.parse_args(argv)
@@ -127,6 +131,23 @@ def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
     return report
 
 
+def pictures(out: Path, names: list[str]) -> list[Path]:
+    """OUT/pictures/<object>.png of each demo in OUT: its lift frame, the human grasp beside the retargeted one."""
+    import imageio.v3 as iio
+
+    from dexrep_warp.demos.io import load_demo
+    from dexrep_warp.demos.picture import grasp_picture
+
+    (out / "pictures").mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in names:
+        path = out / "pictures" / f"{name}.png"
+        iio.imwrite(path, grasp_picture(load_demo(out / f"{name}.npz")))
+        paths.append(path)
+    print(f"pictures: {len(paths)} in {out / 'pictures'}")
+    return paths
+
+
 def run(argv=None):
     args = parse(sys.argv[1:] if argv is None else argv)
     names = objects(args.objects)
@@ -139,7 +160,10 @@ def run(argv=None):
         missing = [n for n in names if not (out / f"{n}.npz").is_file()]
         if missing:
             raise ValueError(f"--replay_only: no demo file for {missing} in {out}; make them first (without it)")
-        return {"replay": replay(out, names, args.device, args.obs)}
+        report = {"replay": replay(out, names, args.device, args.obs)}
+        if args.pictures:
+            report["pictures"] = [str(p) for p in pictures(out, names)]
+        return report
 
     from dexrep_warp.demos.io import save_demo
     from dexrep_warp.demos.myodm import MyoHandKinematics
@@ -205,6 +229,8 @@ def run(argv=None):
         print(f"  {key:12s} {s['median']:7.3f} / {s['p90']:7.3f} / {s['max']:7.3f} {unit}")
     if args.replay:
         report["replay"] = replay(out, names, args.device, args.obs)
+    if args.pictures:
+        report["pictures"] = [str(p) for p in pictures(out, names)]
     return report
 
 
