@@ -457,8 +457,12 @@ def demo_at_rest(env, e: int, frames: int = 6) -> dict:
 def test_replay_records_pairs_and_refuses_test_objects(env):
     env.reset()
     demos = [demo_at_rest(env, 0), demo_at_rest(env, 1, frames=4)]
+    # the second demo's thumb target past its range (as a squeezed finger's can be): recorded as the env's clamp
+    thumb = env.joint_names.index("THJ4")
+    demos[1]["q"][:, JOINTS.index("THJ4")] = float(env.scene.actuator_upper[thumb]) + 0.2
     cfg = ReplayCfg(hold_steps=3, min_lift=-1.0, speed=1.0, raise_steps=0)  # keep whatever runs to its end
     result = replay_demos(env, demos, cfg)
+    assert np.abs(result.actions).max() <= 1.0 and (result.actions[13:, thumb] == 1.0).all()
     steps = [10 + 3, 6 + 3]  # (frames - 1) / 50 Hz at 100 Hz, then the hold
     assert result.kept.tolist() == [True, True] and result.steps.tolist() == steps
     assert len(result.actions) == len(result.demo) == sum(steps) and result.demo.tolist() == [0] * 13 + [1] * 9

@@ -255,7 +255,9 @@ def replay_demos(env, demos: list[dict], cfg: ReplayCfg | None = None) -> Replay
         rec_actions, rec_mask = [], []
         for k in range(int(length.max())):
             q = torch.tensor(np.stack([t[min(k, len(t) - 1)] for t in targets]), dtype=torch.float32, device=dev)
-            action = env._actions_of(q)
+            # the env's own clamp, applied here so that the pairs hold the actions it acted on (a squeezed finger's
+            # target may lie past its joint's range: the servo then pushes towards the range's end)
+            action = env._actions_of(q).clamp(-1.0, 1.0)
             active = alive & (k < ends)
             for g in record:
                 record[g].append(obs[g].cpu().numpy())
