@@ -120,6 +120,9 @@ class HandEnv:
             if every > 1 and cfg.camera.localgeo != "partial":
                 raise ValueError(f"{name}: camera.localgeo_every={every} runs the encoder on the partial clouds every "
                                  f"{every} steps: set env.camera.localgeo=partial too")  # fmt: skip
+            if every > 1 and cfg.step_graph:
+                raise ValueError(f"{name}: camera.localgeo_every={every} picks the encoder's steps on the host, and a "
+                                 "CUDA graph replays one captured step: set env.step_graph=False")  # fmt: skip
             cfg.camera.spec()  # the intrinsics
         self.cfg = cfg
         wp.init()
@@ -511,9 +514,9 @@ class StepTimer:
         self.marks.append((part, stamp))
 
     def read(self) -> dict[str, float]:
-        """Milliseconds per step of each part since the last read: its total over the steps (those it ran in: the
-        eager first step of a CUDA graph's has parts the replays have not), so that the parts add up to the mean
-        step; "between steps" per gap between two steps."""
+        """Milliseconds per step of each part since the last read: its total over all the steps, also those it did
+        not run in (the eager step before a CUDA graph's capture has parts its replays do not), so that the parts add
+        up to the mean step; "between steps" per gap between two steps."""
         if not self.marks:
             return {}
         if self.cuda:
