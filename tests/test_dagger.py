@@ -120,8 +120,10 @@ def test_a_reset_makes_the_cameras_forget_their_encoder_pass(env, monkeypatch):
         (["env.camera.fovy=200.0"], "fovy_deg must lie in (0, 180)"),
         (["env.camera.localgeo_every=0"], "camera.localgeo_every=0; use a whole number >= 1"),
         (["env.camera.localgeo_every=4"], "set env.camera.localgeo=partial too"),
-        (["env.camera.localgeo=partial", "env.camera.localgeo_every=4", "env.step_graph=True"],
-         "set env.step_graph=False"),
+        (
+            ["env.camera.localgeo=partial", "env.camera.localgeo_every=4", "env.step_graph=True"],
+            "set env.step_graph=False",
+        ),
     ],
 )
 def test_bad_camera_settings_are_one_line_errors_before_the_scene(sets, match):
