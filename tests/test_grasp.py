@@ -27,6 +27,7 @@ from dexrep_warp.demos.replay import (
     ReplayResult,
     demo_actions,
     lead_targets,
+    noisy_copy,
     raise_targets,
     replay_demos,
     replay_steps,
@@ -515,6 +516,37 @@ def test_replayed_pairs_are_written_per_object_in_the_dapg_format(tmp_path):
     np.testing.assert_allclose(cup.obs["prop"].numpy(), result.pairs["prop"][3:], rtol=1e-6)
     np.testing.assert_allclose(cup.actions.numpy(), result.actions[3:], rtol=1e-6)
     assert cup.sources[0].clip == "cup_lift" and len(load_demo_pairs(tmp_path)) == 5
+    # a demo and its kept noisy copies: one file of the object with the rows of both
+    result.objects, demos[2] = ["mug", "apple", "mug"], demos[0] | {"copy": 1}
+    paths = make_demos.write_pairs(tmp_path / "copies", demos, result)
+    assert [p.name for p in paths] == ["mug.npz"]
+    mug = load_demo_pairs(tmp_path / "copies" / "mug.npz")
+    np.testing.assert_allclose(mug.actions.numpy(), result.actions, rtol=1e-6)
+
+
+def test_noisy_copies_are_correlated_bounded_and_start_at_the_demo():
+    """replay.noisy_copy against its definition on a long demo in the middle of random ranges: the first frame kept,
+    the noise's std sigma * half range * sqrt(2/3) (linear interpolation of unit knots), correlated within a knot
+    interval and not across several, every joint within its range; sigma 0 is the demo."""
+    rng = np.random.default_rng()
+    T, J, fps, sigma = 2000, 30, 50.0, float(rng.uniform(0.02, 0.1))
+    lower = rng.uniform(-2.0, 0.0, J)
+    upper = lower + rng.uniform(0.5, 2.0, J)
+    q = np.tile(0.5 * (lower + upper), (T, 1))
+    demo = {"q": q, "joint_lower": lower, "joint_upper": upper, "fps": fps, "object": "mug"}
+    copy = noisy_copy(demo, sigma, np.random.default_rng(int(rng.integers(1 << 30))))
+    assert copy["object"] == "mug" and copy["q"] is not q and (demo["q"] == q).all()
+    np.testing.assert_array_equal(copy["q"][0], q[0])
+    assert ((copy["q"] >= lower) & (copy["q"] <= upper)).all()
+    unit = (copy["q"] - q) / (sigma * 0.5 * (upper - lower))
+    assert abs(unit.std() / np.sqrt(2 / 3) - 1.0) < 0.1, unit.std()
+    lag = lambda k: np.mean([np.corrcoef(unit[:-k, j], unit[k:, j])[0, 1] for j in range(J)])  # noqa: E731
+    assert lag(1) > 0.95 and lag(30) < 0.3, (lag(1), lag(30))  # knots every 0.2 s = 10 frames
+    np.testing.assert_array_equal(noisy_copy(demo, 0.0, rng)["q"], q)
+    wide = noisy_copy(demo, 50.0, rng)["q"]  # far past the ranges: clipped to them
+    assert ((wide >= lower) & (wide <= upper)).all() and (wide == upper).any() and (wide == lower).any()
+    with pytest.raises(ValueError, match="sigma -1"):
+        noisy_copy(demo, -1.0, rng)
 
 
 @pytest.mark.skipif(not _ASSETS, reason="the MyoDM clips are not installed (assets-requirements.txt)")
@@ -524,14 +556,16 @@ def test_make_demos_replay_writes_its_outcome(tmp_path, capsys):
     import make_demos
 
     report = make_demos.main(["--objects", "apple", "--clip", "apple_lift", "--max_frames", "8", "--out",
-                              str(tmp_path), "--replay", "--obs", "base"])  # fmt: skip
+                              str(tmp_path), "--replay", "--obs", "base", "--copies", "1"])  # fmt: skip
     rows = json.loads((tmp_path / "replay.json").read_text())["demos"]
-    assert [r["object"] for r in rows] == ["apple"] and rows == report["replay"]["demos"]
+    assert [(r["object"], r["copy"]) for r in rows] == [("apple", 0), ("apple", 1)] and rows == report["replay"]["demos"]
+    assert report["replay"]["kept_per_object"] == {"apple": sum(r["kept"] for r in rows)}
     # the clip's grasp holds: squeezed, raised and held, the apple ends lifted
     assert rows[0]["kept"] and rows[0]["lift_m"] >= ReplayCfg().min_lift and rows[0]["max_lift_m"] >= rows[0]["lift_m"]
     pairs = tmp_path / "pairs" / "apple.npz"
-    demo_pairs = load_demo_pairs(pairs)  # the file run.py --demos reads
-    assert demo_pairs.obs["prop"].shape == (rows[0]["steps"], 105) == (len(demo_pairs), 105)
+    demo_pairs = load_demo_pairs(pairs)  # the file run.py --demos reads: the demo's and its kept copy's rows
+    steps = sum(r["steps"] for r in rows if r["kept"])
+    assert demo_pairs.obs["prop"].shape == (steps, 105) == (len(demo_pairs), 105)
     assert "replay: " in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
         make_demos.main(["--objects", "mug", "--replay_only", "--out", str(tmp_path)])

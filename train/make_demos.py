@@ -6,6 +6,7 @@
     python train/make_demos.py --replay                         # + replay them in the grasp env, keep those that lift
     python train/make_demos.py --replay_only --out logs/demos   # replay the demos already in OUT
     python train/make_demos.py --objects apple --pictures       # + OUT/pictures/apple.png: human and Adroit grasp
+    python train/make_demos.py --replay_only --copies 20        # + 20 noisy copies of each demo replayed
 
 Per object: its MyoDM clips (envpool-assets-mujoco-large 0.4.0) cropped from the hand within --approach of the object
 to the lift (the object --lift_height above its rest), the MyoHand's keypoints in the object frame, each clip placed
@@ -52,6 +53,11 @@ def parse(argv):
     )
     p.add_argument("--replay", action="store_true", help="replay the demos in the grasp env and keep those that lift")
     p.add_argument("--replay_only", action="store_true", help="replay the demos already in --out; make none")
+    p.add_argument("--copies", type=int, default=0,
+                   help="replay this many noisy copies of each demo too (correlated joint noise), keep those that lift")
+    p.add_argument("--noise", type=float, default=0.05,
+                   help="the copies' noise: std as a fraction of each joint's half range (default 0.05)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the copies' noise (default 0)")
     p.add_argument("--pictures", action="store_true",
                    help="also draw each demo's lift frame, the MyoHand beside the Adroit, as OUT/pictures/<object>.png "
                         "(MuJoCo's renderer: EGL, or MUJOCO_GL=osmesa)")  # fmt: skip
@@ -64,6 +70,12 @@ def parse(argv):
         raise ValueError(f"--max_frames {args.max_frames}: give a whole number >= 2")
     if args.smooth is not None and not (np.isfinite(args.smooth) and args.smooth >= 0):
         raise ValueError(f"--smooth {args.smooth}: give a number >= 0")
+    if args.copies < 0:
+        raise ValueError(f"--copies {args.copies}: give a whole number >= 0")
+    if not (np.isfinite(args.noise) and args.noise >= 0):
+        raise ValueError(f"--noise {args.noise}: give a number >= 0")
+    if args.copies and not (args.replay or args.replay_only):
+        raise ValueError("--copies are replayed copies: add --replay (or --replay_only)")
     return args
 
 
@@ -83,28 +95,36 @@ def objects(text: str) -> list[str]:
 
 
 def write_pairs(folder: Path, demos: list[dict], result) -> list[Path]:
-    """The kept demos' (observation, action) pairs of a ReplayResult, one file per demo's object (what run.py --demos
-    reads, dexrep_warp.dapg), with the demo's clip, licence and attribution."""
+    """The kept demos' (observation, action) pairs of a ReplayResult, one file per object (all its kept demos: the
+    demo and its noisy copies; what run.py --demos reads, dexrep_warp.dapg), with the demo's clip, licence and
+    attribution."""
     from dexrep_warp.dapg import save_demo_pairs
 
     paths = []
-    for i, demo in enumerate(demos):
-        rows = result.demo == i
+    for name in dict.fromkeys(d["object"] for d in demos):  # in the demos' order
+        ids = [i for i, d in enumerate(demos) if d["object"] == name]
+        rows = np.isin(result.demo, ids)
         if rows.any():
+            demo = demos[ids[0]]
             obs = {g: v[rows] for g, v in result.pairs.items()}
-            paths.append(save_demo_pairs(folder / f"{demo['object']}.npz", obs, result.actions[rows],
-                                         object=demo["object"], clip=str(demo["clip"]), licence=str(demo["licence"]),
+            paths.append(save_demo_pairs(folder / f"{name}.npz", obs, result.actions[rows], object=name,
+                                         clip=str(demo["clip"]), licence=str(demo["licence"]),
                                          attribution=str(demo["attribution"])))  # fmt: skip
     return paths
 
 
-def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
-    """Replay OUT/<name>.npz in one grasp env (one env per demo) -> OUT/replay.json, OUT/pairs/<name>.npz."""
+def replay(out: Path, names: list[str], device: str, obs: str, copies: int = 0, noise: float = 0.05,
+           seed: int = 0) -> dict:  # fmt: skip
+    """Replay OUT/<name>.npz and ``copies`` noisy copies of each (replay.noisy_copy, ``noise``) in one grasp env (one
+    env per demo) -> OUT/replay.json, OUT/pairs/<name>.npz."""
     from dexrep_warp.demos.io import load_demo
-    from dexrep_warp.demos.replay import ReplayCfg, replay_demos, replay_steps
+    from dexrep_warp.demos.replay import ReplayCfg, noisy_copy, replay_demos, replay_steps
     from dexrep_warp.tasks import get_task
 
-    demos = [load_demo(out / f"{n}.npz") for n in names]
+    rng = np.random.default_rng(seed)
+    originals = [load_demo(out / f"{n}.npz") for n in names]
+    demos = [d | {"copy": 0} for d in originals]
+    demos += [noisy_copy(d, noise, rng) | {"copy": k} for k in range(1, copies + 1) for d in originals]
     spec = get_task("grasp")
     if obs not in spec.obs_presets:
         raise ValueError(f"--obs {obs}: use one of {sorted(spec.obs_presets)}")
@@ -116,16 +136,21 @@ def replay(out: Path, names: list[str], device: str, obs: str) -> dict:
     cfg.episode_length = max(cfg.episode_length, 1 + max(replay_steps(d, ReplayCfg(), control_dt) for d in demos))
     t0 = time.time()
     result = replay_demos(spec.env(cfg, verbose=False), demos, ReplayCfg())
-    outcome = zip(result.objects, result.kept, result.lift, result.max_lift, result.steps)
-    rows = [{"object": o, "kept": bool(k), "lift_m": float(lift), "max_lift_m": float(m), "steps": int(s)}
-            for o, k, lift, m, s in outcome]  # fmt: skip
-    report = {"demos": rows, "kept": int(result.kept.sum()), "replayed": len(rows), "settings": vars(ReplayCfg()),
-              "obs": obs, "seconds": time.time() - t0}  # fmt: skip
+    outcome = zip(result.objects, [d["copy"] for d in demos], result.kept, result.lift, result.max_lift, result.steps)
+    rows = [{"object": o, "copy": c, "kept": bool(k), "lift_m": float(lift), "max_lift_m": float(m), "steps": int(s)}
+            for o, c, k, lift, m, s in outcome]  # fmt: skip
+    kept = {n: sum(r["kept"] for r in rows if r["object"] == n) for n in names}
+    report = {"demos": rows, "kept": int(result.kept.sum()), "replayed": len(rows), "kept_per_object": kept,
+              "settings": vars(ReplayCfg()) | {"copies": copies, "noise": noise, "seed": seed}, "obs": obs,
+              "seconds": time.time() - t0}  # fmt: skip
     (out / "replay.json").write_text(json.dumps(report, indent=1) + "\n")
     write_pairs(out / "pairs", demos, result)
     for r in rows:
-        print(f"replay {r['object']:14s} {'kept' if r['kept'] else 'dropped':7s} rise {100 * r['lift_m']:5.1f} cm "
-              f"(highest {100 * r['max_lift_m']:5.1f} cm, {r['steps']} steps)")  # fmt: skip
+        copy = f" copy {r['copy']:2d}" if copies else ""
+        print(f"replay {r['object']:14s}{copy} {'kept' if r['kept'] else 'dropped':7s} rise {100 * r['lift_m']:5.1f} "
+              f"cm (highest {100 * r['max_lift_m']:5.1f} cm, {r['steps']} steps)")  # fmt: skip
+    if copies:
+        print("replay: kept per object " + ", ".join(f"{n} {k}" for n, k in kept.items()))
     pairs = len(result.actions)
     print(f"replay: {report['kept']} of {len(rows)} demos kept ({pairs} pairs), {report['seconds']:.0f} s")
     return report
@@ -160,7 +185,7 @@ def run(argv=None):
         missing = [n for n in names if not (out / f"{n}.npz").is_file()]
         if missing:
             raise ValueError(f"--replay_only: no demo file for {missing} in {out}; make them first (without it)")
-        report = {"replay": replay(out, names, args.device, args.obs)}
+        report = {"replay": replay(out, names, args.device, args.obs, args.copies, args.noise, args.seed)}
         if args.pictures:
             report["pictures"] = [str(p) for p in pictures(out, names)]
         return report
@@ -228,7 +253,7 @@ def run(argv=None):
         s = stats[key]
         print(f"  {key:12s} {s['median']:7.3f} / {s['p90']:7.3f} / {s['max']:7.3f} {unit}")
     if args.replay:
-        report["replay"] = replay(out, names, args.device, args.obs)
+        report["replay"] = replay(out, names, args.device, args.obs, args.copies, args.noise, args.seed)
     if args.pictures:
         report["pictures"] = [str(p) for p in pictures(out, names)]
     return report

@@ -148,6 +148,25 @@ class ReplayCfg:
     raise_steps: int = 50  # ... over this many control steps, before the hold
 
 
+def noisy_copy(demo: dict, sigma: float, rng: np.random.Generator, knot_s: float = 0.2) -> dict:
+    """A copy of ``demo`` whose joints carry correlated noise (the paper's "correlated sampling"): per joint, Gaussian
+    knots every ``knot_s`` seconds of the demo, linearly interpolated, with std ``sigma`` times half the joint's range
+    (``joint_lower`` / ``joint_upper``), zero at the first frame (the reset state stays the demo's), the result kept
+    within the range. Replayed like the demo, the copies that still lift are further demonstrations of the object."""
+    q = np.asarray(demo["q"], np.float64)
+    lower, upper = np.asarray(demo["joint_lower"], np.float64), np.asarray(demo["joint_upper"], np.float64)
+    if not (np.isfinite(sigma) and sigma >= 0.0):
+        raise ValueError(f"noisy_copy: sigma {sigma}: give a number >= 0 (a fraction of each joint's half range)")
+    t = np.arange(len(q)) / float(demo["fps"])
+    knots_t = np.arange(0.0, t[-1] + knot_s, knot_s)
+    knots = rng.normal(0.0, 1.0, (len(knots_t), q.shape[1]))
+    knots[0] = 0.0
+    noise = np.stack([np.interp(t, knots_t, knots[:, j]) for j in range(q.shape[1])], axis=1)
+    out = dict(demo)
+    out["q"] = np.clip(q + sigma * 0.5 * (upper - lower) * noise, lower, upper)
+    return out
+
+
 def raise_targets(targets: np.ndarray, height: float, steps: int) -> np.ndarray:
     """(K, 30) targets followed by ``steps`` more that raise the forearm's vertical slide (ARTy, world +z) by ``height``
     (m) from the last target, linearly, kept within its range: the retargeted hand follows the object's surface, not
