@@ -558,7 +558,8 @@ def test_make_demos_replay_writes_its_outcome(tmp_path, capsys):
     report = make_demos.main(["--objects", "apple", "--clip", "apple_lift", "--max_frames", "8", "--out",
                               str(tmp_path), "--replay", "--obs", "base", "--copies", "1"])  # fmt: skip
     rows = json.loads((tmp_path / "replay.json").read_text())["demos"]
-    assert [(r["object"], r["copy"]) for r in rows] == [("apple", 0), ("apple", 1)] and rows == report["replay"]["demos"]
+    assert [(r["object"], r["copy"]) for r in rows] == [("apple", 0), ("apple", 1)]
+    assert rows == report["replay"]["demos"]
     assert report["replay"]["kept_per_object"] == {"apple": sum(r["kept"] for r in rows)}
     # the clip's grasp holds: squeezed, raised and held, the apple ends lifted
     assert rows[0]["kept"] and rows[0]["lift_m"] >= ReplayCfg().min_lift and rows[0]["max_lift_m"] >= rows[0]["lift_m"]
