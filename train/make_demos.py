@@ -53,10 +53,18 @@ def parse(argv):
     )
     p.add_argument("--replay", action="store_true", help="replay the demos in the grasp env and keep those that lift")
     p.add_argument("--replay_only", action="store_true", help="replay the demos already in --out; make none")
-    p.add_argument("--copies", type=int, default=0,
-                   help="replay this many noisy copies of each demo too (correlated joint noise), keep those that lift")
-    p.add_argument("--noise", type=float, default=0.05,
-                   help="the copies' noise: std as a fraction of each joint's half range (default 0.05)")
+    p.add_argument(
+        "--copies",
+        type=int,
+        default=0,
+        help="replay this many noisy copies of each demo too (correlated joint noise), keep those that lift",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.05,
+        help="the copies' noise: std as a fraction of each joint's half range (default 0.05)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the copies' noise (default 0)")
     p.add_argument("--pictures", action="store_true",
                    help="also draw each demo's lift frame, the MyoHand beside the Adroit, as OUT/pictures/<object>.png "
